@@ -1,0 +1,156 @@
+"""Rotation conversions in numpy and torch: 6D, matrix, axis-angle, quaternion.
+
+Conventions (see ``conventions.md`` section 2):
+
+* 6D = the first two **columns** of the rotation matrix, ``[R[:, 0], R[:, 1]]``.
+* Quaternions are scalar-first ``(w, x, y, z)``, as MuJoCo stores them.
+* All functions take any number of leading batch dimensions.
+
+Numpy conversions between matrix, axis-angle and quaternion use scipy's ``Rotation``; torch ones use
+``roma``. Only the 6D maps, which neither library provides in this layout, are written here.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import roma
+import torch
+from scipy.spatial.transform import Rotation
+
+# ----------------------------------------------------------------------------------------------- numpy
+
+
+def _flat(x: np.ndarray, tail: int) -> tuple[np.ndarray, tuple[int, ...]]:
+    lead = x.shape[: x.ndim - tail]
+    return x.reshape((-1,) + x.shape[x.ndim - tail :]), lead
+
+
+def matrix_to_rot6d(R: np.ndarray) -> np.ndarray:
+    """(..., 3, 3) -> (..., 6): first column then second column."""
+    R = np.asarray(R)
+    return np.concatenate([R[..., :, 0], R[..., :, 1]], axis=-1)
+
+
+def rot6d_to_matrix(d6: np.ndarray, eps: float = 1e-8) -> np.ndarray:
+    """(..., 6) -> (..., 3, 3) by Gram-Schmidt; degenerate input (zero or parallel columns) still
+    yields a proper rotation (a fallback axis is chosen), never NaN."""
+    d6 = np.asarray(d6, dtype=np.float64)
+    a1, a2 = d6[..., :3], d6[..., 3:6]
+    n1 = np.linalg.norm(a1, axis=-1, keepdims=True)
+    fallback1 = np.broadcast_to(np.array([1.0, 0.0, 0.0]), a1.shape)
+    b1 = np.where(n1 > eps, a1 / np.maximum(n1, eps), fallback1)
+    a2 = a2 - np.sum(b1 * a2, axis=-1, keepdims=True) * b1
+    n2 = np.linalg.norm(a2, axis=-1, keepdims=True)
+    # Fallback for the second column: any unit vector orthogonal to b1.
+    helper = np.where(np.abs(b1[..., :1]) < 0.9, np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0]))
+    ortho = helper - np.sum(helper * b1, axis=-1, keepdims=True) * b1
+    ortho = ortho / np.linalg.norm(ortho, axis=-1, keepdims=True)
+    b2 = np.where(n2 > eps, a2 / np.maximum(n2, eps), ortho)
+    b3 = np.cross(b1, b2)
+    return np.stack([b1, b2, b3], axis=-1)
+
+
+def rot6d_to_matrix_raw(d6: np.ndarray) -> np.ndarray:
+    """The reference implementations' conversion: ``[c1, c2, c1 x c2]`` with no Gram-Schmidt.
+    Only for reproducing official outputs; a non-orthonormal input gives a non-rotation."""
+    d6 = np.asarray(d6)
+    c1, c2 = d6[..., :3], d6[..., 3:6]
+    return np.stack([c1, c2, np.cross(c1, c2)], axis=-1)
+
+
+def matrix_to_axis_angle(R: np.ndarray) -> np.ndarray:
+    Rf, lead = _flat(np.asarray(R, dtype=np.float64), 2)
+    return Rotation.from_matrix(Rf).as_rotvec().reshape(lead + (3,))
+
+
+def axis_angle_to_matrix(aa: np.ndarray) -> np.ndarray:
+    af, lead = _flat(np.asarray(aa, dtype=np.float64), 1)
+    return Rotation.from_rotvec(af).as_matrix().reshape(lead + (3, 3))
+
+
+def matrix_to_quat(R: np.ndarray) -> np.ndarray:
+    """(..., 3, 3) -> (..., 4) scalar-first, w >= 0."""
+    Rf, lead = _flat(np.asarray(R, dtype=np.float64), 2)
+    q = Rotation.from_matrix(Rf).as_quat(canonical=True, scalar_first=True)
+    return q.reshape(lead + (4,))
+
+
+def quat_to_matrix(q: np.ndarray) -> np.ndarray:
+    """(..., 4) scalar-first -> (..., 3, 3); the quaternion is normalised first."""
+    qf, lead = _flat(np.asarray(q, dtype=np.float64), 1)
+    return Rotation.from_quat(qf, scalar_first=True).as_matrix().reshape(lead + (3, 3))
+
+
+def euler_to_matrix(angles: np.ndarray, order: str, degrees: bool = True) -> np.ndarray:
+    """Intrinsic Euler angles, e.g. ``order="ZYX"`` gives R = Rz(a) Ry(b) Rx(c) (BVH channel order)."""
+    af, lead = _flat(np.asarray(angles, dtype=np.float64), 1)
+    return Rotation.from_euler(order.upper(), af, degrees=degrees).as_matrix().reshape(lead + (3, 3))
+
+
+def rotation_between(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Minimal rotation (3, 3) taking direction ``u`` onto direction ``v`` (both (3,))."""
+    u = np.asarray(u, dtype=np.float64)
+    v = np.asarray(v, dtype=np.float64)
+    nu, nv = np.linalg.norm(u), np.linalg.norm(v)
+    if nu < 1e-12 or nv < 1e-12:
+        return np.eye(3)
+    u, v = u / nu, v / nv
+    axis = np.cross(u, v)
+    s, c = np.linalg.norm(axis), float(np.dot(u, v))
+    if s < 1e-12:
+        if c > 0:
+            return np.eye(3)
+        # 180 degrees about any axis orthogonal to u.
+        helper = np.array([1.0, 0.0, 0.0]) if abs(u[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+        axis = np.cross(u, helper)
+        axis /= np.linalg.norm(axis)
+        return Rotation.from_rotvec(np.pi * axis).as_matrix()
+    return Rotation.from_rotvec(axis / s * np.arctan2(s, c)).as_matrix()
+
+
+def rot_x(deg: float) -> np.ndarray:
+    return Rotation.from_euler("x", deg, degrees=True).as_matrix()
+
+
+def rot_z(deg: float) -> np.ndarray:
+    return Rotation.from_euler("z", deg, degrees=True).as_matrix()
+
+
+#: Y-up (SMPL rest, BVH) to Z-up (AMASS, MuJoCo) world rotation, Rx(+90 deg).
+Y_UP_TO_Z_UP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
+
+# ----------------------------------------------------------------------------------------------- torch
+
+
+def matrix_to_rot6d_torch(R: torch.Tensor) -> torch.Tensor:
+    return torch.cat([R[..., :, 0], R[..., :, 1]], dim=-1)
+
+
+def rot6d_to_matrix_torch(d6: torch.Tensor) -> torch.Tensor:
+    """Gram-Schmidt (differentiable; roma's ``special_gramschmidt`` on the 3x2 column matrix)."""
+    m = torch.stack([d6[..., :3], d6[..., 3:6]], dim=-1)
+    return roma.special_gramschmidt(m)
+
+
+def rot6d_to_matrix_raw_torch(d6: torch.Tensor) -> torch.Tensor:
+    """``[c1, c2, c1 x c2]`` with no Gram-Schmidt, as the released AvatarJLM/AvatarPoser code does."""
+    c1, c2 = d6[..., :3], d6[..., 3:6]
+    return torch.stack([c1, c2, torch.cross(c1, c2, dim=-1)], dim=-1)
+
+
+def axis_angle_to_matrix_torch(aa: torch.Tensor) -> torch.Tensor:
+    return roma.rotvec_to_rotmat(aa)
+
+
+def matrix_to_axis_angle_torch(R: torch.Tensor) -> torch.Tensor:
+    return roma.rotmat_to_rotvec(R)
+
+
+def quat_to_matrix_torch(q: torch.Tensor) -> torch.Tensor:
+    """Scalar-first quaternion -> matrix (roma is scalar-last, so the order is swapped here)."""
+    return roma.unitquat_to_rotmat(torch.cat([q[..., 1:], q[..., :1]], dim=-1))
+
+
+def matrix_to_quat_torch(R: torch.Tensor) -> torch.Tensor:
+    q = roma.rotmat_to_unitquat(R)
+    return torch.cat([q[..., 3:], q[..., :3]], dim=-1)
