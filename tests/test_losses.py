@@ -1,0 +1,106 @@
+"""Loss terms: zero on the ground truth, positive and differentiable on a wrong prediction."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from policies.augment import AugmentConfig
+from policies.data import WindowBatches, WindowConfig
+from policies.losses import (JLMLossWeights, agrol_loss, avatarposer_loss, foot_contact_loss,
+                             head_aligned_positions, jlm_loss, loss_for, make_targets, penetration_loss,
+                             random_token_mask, root_relative_positions, velocity_loss)  # fmt: skip
+from tests.conftest import make_synthetic_clip
+
+torch.set_num_threads(1)
+
+
+@pytest.fixture(scope="module")
+def batch() -> dict[str, torch.Tensor]:
+    clips = [make_synthetic_clip(80, seed=s) for s in range(3)]
+    ds = WindowBatches(clips, WindowConfig(window=12, batch_size=4, augment=AugmentConfig()), seed=1)
+    return ds[0]
+
+
+def _gt_outputs(batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    t = make_targets(batch)
+    head_rel = t.positions - t.positions[..., 15:16, :]
+    return {"pose": batch["pose"].clone(), "stage1_pose": batch["pose"].clone(), "stage1_positions": head_rel}
+
+
+def test_head_aligned_gt_reproduces_gt_positions(batch: dict[str, torch.Tensor]) -> None:
+    t = make_targets(batch)
+    glob = head_aligned_positions(t.root_relative, t.head)
+    torch.testing.assert_close(glob, t.positions, atol=1e-4, rtol=0)
+
+
+def test_all_losses_vanish_on_ground_truth_except_floor_terms(batch: dict[str, torch.Tensor]) -> None:
+    t = make_targets(batch)
+    out = _gt_outputs(batch)
+    _, terms = jlm_loss(out, t)
+    for k, v in terms.items():
+        if k.endswith(("penetration", "foot_height", "contact")):
+            continue  # these compare against the floor / zero motion, not against the GT
+        assert float(v) < 1e-4, (k, float(v))
+    total, _ = avatarposer_loss({"pose": batch["pose"][:, -1]}, t)
+    assert float(total) < 1e-4
+    total, _ = agrol_loss({"pose": batch["pose"]}, t)
+    assert float(total) < 1e-6
+
+
+def test_wrong_prediction_gives_positive_differentiable_loss(batch: dict[str, torch.Tensor]) -> None:
+    t = make_targets(batch)
+    gen = torch.Generator().manual_seed(0)
+    pose = (batch["pose"] + 0.3 * torch.randn(batch["pose"].shape, generator=gen)).requires_grad_(True)
+    out = {"pose": pose, "stage1_pose": pose, "stage1_positions": torch.zeros_like(t.positions)}
+    for name in ("jlm", "agrol-mlp"):
+        total, terms = loss_for(name)(out, t)
+        assert total.item() > 0.1 and torch.isfinite(total.detach())
+        pose.grad = None
+        total.backward()
+        assert pose.grad is not None and pose.grad.abs().sum() > 0
+    assert float(terms["rotation"]) > 0
+    w = JLMLossWeights()
+    _, jt = jlm_loss(out, t, w)
+    assert set(jt) >= {"root", "local", "fk_positions", "hand", "velocity1", "velocity3", "velocity5",
+                       "contact", "penetration", "foot_height", "stage1_positions", "stage1_local"}  # fmt: skip
+
+
+def test_velocity_and_contact_terms() -> None:
+    gt = torch.zeros(1, 10, 22, 3)
+    moving = gt.clone()
+    moving[:, :, :, 0] = torch.arange(10.0).view(1, 10, 1) * 0.02  # 2 cm/frame
+    assert float(velocity_loss(gt, gt, 3)) == 0.0
+    assert float(velocity_loss(moving, gt, 1)) == pytest.approx(0.02 / 3)  # x moves, y and z do not
+    # GT feet still -> a moving prediction is penalised; a still prediction is not.
+    assert float(foot_contact_loss(moving, gt)) > 0
+    assert float(foot_contact_loss(gt, gt)) == 0.0
+    # GT feet moving fast -> no contact, no penalty.
+    assert float(foot_contact_loss(moving, moving * 5)) == 0.0
+
+
+def test_penetration_only_below_floor() -> None:
+    pos = torch.zeros(2, 3, 22, 3)
+    pos[..., 2] = 0.1
+    floor = torch.tensor([0.0, 0.2])
+    # first sequence above its floor (0), second 10 cm below (0.2)
+    assert float(penetration_loss(pos, floor)) == pytest.approx(0.05)
+
+
+def test_root_relative_positions_put_pelvis_at_origin(batch: dict[str, torch.Tensor]) -> None:
+    rr = root_relative_positions(batch["pose"], batch["offsets"])
+    assert rr.shape == batch["positions"].shape
+    assert float(rr[..., 0, :].abs().max()) == 0.0
+
+
+def test_random_token_mask_masks_two_untracked_joints_per_frame() -> None:
+    m = random_token_mask(3, 5, torch.Generator().manual_seed(0))
+    assert m.shape == (3, 5, 22)
+    np.testing.assert_array_equal(m.sum(-1).numpy(), 2)
+    assert not m[..., [15, 20, 21]].any()
+
+
+def test_unknown_tracker_loss_is_a_clear_error() -> None:
+    with pytest.raises(ValueError, match="no training loss"):
+        loss_for("nope")
