@@ -1,0 +1,53 @@
+"""AvatarPoser (ECCV 2022) as released: a transformer encoder over the window, decoded at its last frame.
+
+Linear(54 -> 256); 3 post-norm encoder layers (d 256, 8 heads, feed-forward 2048, dropout 0.1, no positional
+encoding); the last frame's feature feeds ``stabilizer`` (root orientation 6D) and
+``joint_rotation_decoder`` (21 local 6D). About 4.1 M parameters, parameter names as released
+(conventions.md section 9). The paper's IK refinement is not in the released code and not here.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from jlm_env.signals import SIGNAL_DIM
+
+
+@dataclass
+class AvatarPoserConfig:
+    input_dim: int = SIGNAL_DIM
+    embed_dim: int = 256
+    num_layers: int = 3
+    nhead: int = 8
+    ff_dim: int = 2048
+    dropout: float = 0.1
+    head_hidden: int = 256
+    window: int = 41  # the AvatarJLM protocol's causal window (the released AvatarPoser trained on 40)
+
+
+class AvatarPoser(nn.Module):
+    """(B, W, 54) -> {"pose": (B, 132)} for the last frame of each window."""
+
+    output_frames = "last"
+    config_class = AvatarPoserConfig
+    tracker_name = "avatarposer"
+
+    def __init__(self, config: AvatarPoserConfig) -> None:
+        super().__init__()
+        self.config = c = config
+        self.linear_embedding = nn.Linear(c.input_dim, c.embed_dim)
+        layer = nn.TransformerEncoderLayer(c.embed_dim, c.nhead, c.ff_dim, c.dropout, batch_first=True)
+        self.transformer_encoder = nn.TransformerEncoder(layer, c.num_layers, enable_nested_tensor=False)
+        self.stabilizer = nn.Sequential(nn.Linear(c.embed_dim, c.head_hidden), nn.ReLU(),
+                                        nn.Linear(c.head_hidden, 6))  # fmt: skip
+        self.joint_rotation_decoder = nn.Sequential(nn.Linear(c.embed_dim, c.head_hidden), nn.ReLU(),
+                                                    nn.Linear(c.head_hidden, 126))  # fmt: skip
+
+    def forward(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
+        if x.dim() != 3 or x.shape[-1] != self.config.input_dim:
+            raise ValueError(f"AvatarPoser: expected input (B, W, {self.config.input_dim}), got {tuple(x.shape)}")
+        h = self.transformer_encoder(self.linear_embedding(x))[:, -1]
+        return {"pose": torch.cat([self.stabilizer(h), self.joint_rotation_decoder(h)], dim=-1)}
