@@ -1,0 +1,247 @@
+"""Running a tracker over clips and scoring what it predicts (conventions.md sections 4 and 6).
+
+Pipeline of one clip of T frames:
+    signals = sparse_signal(...)            (T-1, 54): signal frame t describes clip frame t+1
+    poses   = tracker.predict(signals)      batched, or tracker.act(obs) frame by frame through the
+                                            SparseBodyTrack-v0 environment (streaming)
+    rotations via pose_to_rotations, head alignment (the predicted head lands on the tracked head), FK,
+    compared with the ground truth's frames 1..T-1: kinematic metrics, plus the physical metrics of a
+    MuJoCo replay of the prediction and of the ground truth.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any, Mapping, Protocol, Sequence
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from jlm_env.evaluation.results import GROUND_TRUTH, ClipEvaluation, RunFolder
+from jlm_env.metrics.kinematic import kinematic_metrics, per_frame_position_error, per_joint_position_error
+from jlm_env.motion import CONTACT_JOINTS, MotionClip
+from jlm_env.pose import head_aligned_translation, pose_to_rotations
+from jlm_env.signals import sparse_signal
+from jlm_env.skeleton import FEET, HEAD, forward_kinematics
+
+MODES: tuple[str, ...] = ("batched", "streaming")
+#: Contact rule of conventions.md section 5: speed below 5 mm/frame and height above the floor below
+#: 8 cm (ankles) or 4 cm (toes); used for the predicted contact timelines.
+CONTACT_SPEED = 0.005
+CONTACT_HEIGHT = {7: 0.08, 8: 0.08, 10: 0.04, 11: 0.04}
+
+
+class Tracker(Protocol):
+    """What the harness needs of a tracker (``policies.registry.make_tracker`` returns one)."""
+
+    def reset(self) -> None: ...
+
+    def act(self, obs: np.ndarray) -> np.ndarray: ...
+
+    def predict(self, signals: np.ndarray) -> np.ndarray: ...
+
+
+@dataclass
+class PlacedMotion:
+    """A pose sequence placed in the world: what is compared with the ground truth."""
+
+    local_rotations: np.ndarray  # (N, 22, 3, 3)
+    root_translation: np.ndarray  # (N, 3)
+    joint_positions: np.ndarray  # (N, 22, 3)
+
+
+# ----------------------------------------------------------------------------------------- pipeline
+
+
+def clip_signals(clip: MotionClip) -> np.ndarray:
+    """(T-1, 54) tracker input of a clip."""
+    return sparse_signal(clip.global_rotations, clip.joint_positions)
+
+
+def target_frames(clip: MotionClip) -> MotionClip:
+    """The ground truth a prediction is scored against: frames 1..T-1 (frame 0 only feeds velocities)."""
+    return clip[1:]
+
+
+def floor_of(clip: MotionClip) -> float:
+    """The clip's floor height; without one (synthetic clips), the lowest foot joint over the clip."""
+    if clip.floor_height is not None:
+        return float(clip.floor_height)
+    return float(clip.joint_positions[:, list(FEET), 2].min())
+
+
+def place_poses(poses: np.ndarray, head_positions: np.ndarray, offsets: np.ndarray,
+                gram_schmidt: bool = True) -> PlacedMotion:  # fmt: skip
+    """(N, 132) tracker output -> a world motion whose head joint lies on ``head_positions`` (N, 3)."""
+    local = pose_to_rotations(np.asarray(poses, dtype=np.float64), gram_schmidt=gram_schmidt)
+    trans = head_aligned_translation(local, offsets, head_positions)
+    pos, _ = forward_kinematics(local, trans, offsets)
+    return PlacedMotion(local, trans, np.ascontiguousarray(pos))
+
+
+def predict_batched(tracker: Tracker, signals: np.ndarray) -> np.ndarray:
+    """(N, 54) -> (N, 132) with one ``predict`` call on a freshly reset tracker."""
+    tracker.reset()
+    poses = np.asarray(tracker.predict(np.asarray(signals, dtype=np.float32)), dtype=np.float32)
+    if poses.shape != (len(signals), 132):
+        raise ValueError(f"tracker.predict returned {poses.shape}, expected ({len(signals)}, 132)")
+    return poses
+
+
+def predict_streaming(tracker: Tracker, clip: MotionClip) -> np.ndarray:
+    """(N, 132): ``tracker.act`` on each observation of the SparseBodyTrack-v0 environment, one frame at
+    a time, as a live headset would feed it. The actions taken are the prediction."""
+    import gymnasium as gym
+
+    import jlm_env.envs  # noqa: F401  (registers SparseBodyTrack-v0)
+
+    env = gym.make("SparseBodyTrack-v0", clips=[clip], observation="frame")
+    try:
+        tracker.reset()
+        obs, _ = env.reset(seed=0)
+        actions = []
+        done = False
+        while not done:
+            action = np.asarray(tracker.act(np.asarray(obs, dtype=np.float32)), dtype=np.float32)
+            actions.append(action)
+            obs, _, terminated, truncated, _ = env.step(action)
+            done = bool(terminated or truncated)
+    finally:
+        env.close()
+    return np.stack(actions)
+
+
+def predict(tracker: Tracker, clip: MotionClip, mode: str = "batched") -> tuple[np.ndarray, float]:
+    """(N, 132) poses of a clip and the inference wall time in seconds."""
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+    t0 = time.perf_counter()
+    poses = predict_batched(tracker, clip_signals(clip)) if mode == "batched" else predict_streaming(tracker, clip)
+    return poses, time.perf_counter() - t0
+
+
+# ------------------------------------------------------------------------------------------ scoring
+
+
+def foot_contacts(positions: np.ndarray, floor: float) -> np.ndarray:
+    """(N, 22, 3) -> (N, 4) bool contacts of CONTACT_JOINTS by the section-5 rule (the first frame uses
+    the speed of the second)."""
+    feet = positions[:, list(CONTACT_JOINTS)]
+    if len(feet) < 2:
+        return np.zeros((len(feet), len(CONTACT_JOINTS)), dtype=bool)
+    speed = np.linalg.norm(np.diff(feet, axis=0), axis=-1)
+    speed = np.concatenate([speed[:1], speed], axis=0)
+    height = np.array([CONTACT_HEIGHT[j] for j in CONTACT_JOINTS])
+    return (speed < CONTACT_SPEED) & (feet[..., 2] - floor < height)
+
+
+def _contact_strings(contacts: np.ndarray) -> list[str]:
+    return ["".join("1" if c else "0" for c in contacts[:, k]) for k in range(contacts.shape[1])]
+
+
+def score(tracker_name: str, clip: MotionClip, motion: PlacedMotion, physical: dict[str, float] | None = None,
+          joint_sets: str = "jlm", timings: dict[str, float] | None = None) -> ClipEvaluation:  # fmt: skip
+    """Kinematic metrics of ``motion`` against frames 1..T-1 of ``clip`` (+ given physical metrics)."""
+    gt = target_frames(clip)
+    if motion.joint_positions.shape != gt.joint_positions.shape:
+        raise ValueError(f"{tracker_name} on {clip.clip_id}: prediction {motion.joint_positions.shape} vs "
+                         f"ground truth {gt.joint_positions.shape}")  # fmt: skip
+    floor = floor_of(clip)
+    metrics = kinematic_metrics(motion.joint_positions, gt.joint_positions, motion.local_rotations,
+                                gt.local_rotations, floor, fps=clip.fps, joint_sets=joint_sets)  # fmt: skip
+    metrics.update(physical or {})
+    gt_contacts = gt.contacts if gt.contacts is not None else foot_contacts(gt.joint_positions, floor)
+    return ClipEvaluation(
+        tracker=tracker_name, clip_id=clip.clip_id, num_frames=len(gt), metrics=metrics,
+        per_joint_error=per_joint_position_error(motion.joint_positions, gt.joint_positions).tolist(),
+        per_frame_error=per_frame_position_error(motion.joint_positions, gt.joint_positions).tolist(),
+        contacts_gt=_contact_strings(gt_contacts),
+        contacts_pred=_contact_strings(foot_contacts(motion.joint_positions, floor)),
+        timings=dict(timings or {}),
+    )  # fmt: skip
+
+
+def ground_truth_motion(clip: MotionClip) -> PlacedMotion:
+    """Frames 1..T-1 of the clip itself, for the ground-truth row (zero kinematic error)."""
+    gt = target_frames(clip)
+    return PlacedMotion(gt.local_rotations, gt.root_translation, gt.joint_positions)
+
+
+def tracker_motion(tracker: Tracker, clip: MotionClip, mode: str = "batched") -> tuple[PlacedMotion, float]:
+    """Predict a clip and place it by head alignment; returns the motion and the inference seconds."""
+    poses, seconds = predict(tracker, clip, mode)
+    head = clip.joint_positions[1:, HEAD]
+    return place_poses(poses, head, clip.offsets), seconds
+
+
+#: Joints drawn in contact plots, named (for labels).
+CONTACT_LABELS: tuple[str, ...] = tuple({7: "L ankle", 8: "R ankle", 10: "L toe", 11: "R toe"}[j]
+                                        for j in CONTACT_JOINTS)  # fmt: skip
+
+
+# ------------------------------------------------------------------------------------------ physics
+
+
+class PhysicsJudge:
+    """MuJoCo replay of a motion (prediction or ground truth) and the physical metrics of a prediction's
+    replay against the ground truth's. One replayer is built per run and re-sized per clip."""
+
+    def __init__(self) -> None:
+        from jlm_env.metrics.physical import physical_metrics
+        from jlm_env.physics.replay import Replayer
+
+        self._replayer = Replayer()
+        self._physical_metrics = physical_metrics
+
+    def replay(self, clip: MotionClip, motion: PlacedMotion) -> Any:
+        self._replayer.set_offsets(clip.offsets)
+        return self._replayer.replay(motion.root_translation, motion.local_rotations, floor_of(clip))
+
+    def metrics(self, pred_replay: Any, gt_replay: Any, fps: float) -> dict[str, float]:
+        return {k: float(v) for k, v in self._physical_metrics(pred_replay, gt_replay, fps).items()}
+
+
+# -------------------------------------------------------------------------------------------- a run
+
+
+def evaluate_clips(run: RunFolder, trackers: Mapping[str, Tracker], clips: Sequence[MotionClip],
+                   mode: str = "batched", physics: PhysicsJudge | None = None, joint_sets: str = "jlm",
+                   progress: bool = True) -> dict[str, list[ClipEvaluation]]:  # fmt: skip
+    """Every tracker (and the ground truth, as GROUND_TRUTH) on every clip. A (tracker, clip) pair whose
+    result file exists is read back, not redone; each new result is saved as soon as it is scored, so an
+    interrupted run resumes where it stopped."""
+    names = [GROUND_TRUTH, *trackers]
+    out: dict[str, list[ClipEvaluation]] = {n: [] for n in names}
+    bar = tqdm(total=len(clips) * len(names), desc=f"evaluate ({mode})", unit="run", disable=not progress)
+    for clip in clips:
+        done = {n: run.load_clip(n, clip.clip_id) for n in names}
+        gt_motion = ground_truth_motion(clip)
+        gt_replay = None
+        gt_physics_s = 0.0
+        if physics is not None and any(ev is None for ev in done.values()):
+            t0 = time.perf_counter()
+            gt_replay = physics.replay(clip, gt_motion)
+            gt_physics_s = time.perf_counter() - t0
+        for name in names:
+            ev = done[name]
+            if ev is None:
+                bar.set_postfix_str(f"{name} {clip.clip_id}")
+                if name == GROUND_TRUTH:
+                    motion, timings = gt_motion, {"physics": gt_physics_s}
+                else:
+                    motion, seconds = tracker_motion(trackers[name], clip, mode)
+                    timings = {"inference": seconds}
+                phys = None
+                if physics is not None:
+                    t0 = time.perf_counter()
+                    replay = gt_replay if name == GROUND_TRUTH else physics.replay(clip, motion)
+                    phys = physics.metrics(replay, gt_replay, clip.fps)
+                    if name != GROUND_TRUTH:
+                        timings["physics"] = time.perf_counter() - t0
+                ev = score(name, clip, motion, phys, joint_sets, timings)
+                run.save_clip(ev)
+            out[name].append(ev)
+            bar.update(1)
+    bar.close()
+    return out
