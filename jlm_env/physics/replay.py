@@ -1,0 +1,317 @@
+"""Kinematic replay of a pose sequence on the MuJoCo SMPL humanoid: where the body meets the floor.
+
+No simulation: each frame sets ``qpos`` from the pose and runs ``mj_kinematics`` + ``mj_collision``. Geom bottom
+heights are computed analytically (exact for capsules, boxes and spheres) from ``geom_xpos``/``geom_xmat`` in
+numpy over all frames at once; ``mj_collision`` gives the floor contact lists (pairs within the floor margin,
+5 cm, with signed distance). The clip's floor is handled by shifting the body down by ``floor_height`` so the
+model's floor stays at z = 0; every height here is relative to the floor. Metric arithmetic lives in
+:mod:`jlm_env.metrics.physical`; this module only measures.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from jlm_env.paths import asset_path
+from jlm_env.rotations import matrix_to_quat, quat_to_matrix, rotation_between
+from jlm_env.skeleton import JOINT_NAMES, NUM_JOINTS, PARENTS
+
+MODEL_FILE = "smpl_humanoid.xml"
+#: Foot geoms in the order of :attr:`ReplayResult.foot_geom_height` (heel box, toe box per side).
+FOOT_GEOMS: tuple[str, ...] = ("L_Ankle", "L_Foot", "R_Ankle", "R_Foot")
+#: Which foot (0 left, 1 right) each of ``FOOT_GEOMS`` belongs to.
+FOOT_OF_GEOM: tuple[int, ...] = (0, 0, 1, 1)
+#: Candidate support points (geom bottom points) closer than this to the floor may carry contact force.
+SUPPORT_HEIGHT = 0.02
+_BOX_CORNERS = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=float)
+
+
+def default_model_path() -> Path:
+    """The packaged humanoid (``assets/smpl_humanoid.xml``)."""
+    return asset_path(MODEL_FILE)
+
+
+@dataclass
+class FrameResult:
+    """One frame's floor interaction (heights in metres relative to the floor; negative = below it)."""
+
+    lowest_height: float  # lowest point of any humanoid geom
+    lowest_geom: str  # the geom holding it
+    foot_height: np.ndarray  # (2,) lowest foot-geom bottom, left/right
+    foot_geom_height: np.ndarray  # (4,) bottoms of FOOT_GEOMS
+    foot_geom_xy: np.ndarray  # (4, 2) horizontal centres of FOOT_GEOMS (world, metres)
+    geom_bottom: np.ndarray  # (G,) bottoms of all humanoid geoms
+    contact_geom: np.ndarray  # (n,) index into Replayer.geom_names of each floor contact (within 5 cm)
+    contact_dist: np.ndarray  # (n,) signed distance (negative = penetration)
+    contact_pos: np.ndarray  # (n, 3)
+    site_xpos: dict[str, np.ndarray] = field(default_factory=dict)  # sites' world positions (floor-shifted back)
+
+
+@dataclass
+class ReplayResult:
+    """A whole sequence's floor interaction; arrays are per frame (T first). Contacts are flat lists with the
+    frame index of each entry. Residual arrays are None when the replay ran without the residual."""
+
+    fps: float
+    floor_height: float
+    body_weight: float  # N
+    geom_names: tuple[str, ...]  # humanoid geoms, column order of geom_bottom
+    lowest_height: np.ndarray  # (T,)
+    lowest_geom: np.ndarray  # (T,) int index into geom_names
+    geom_bottom: np.ndarray  # (T, G)
+    foot_height: np.ndarray  # (T, 2)
+    foot_geom_height: np.ndarray  # (T, 4)
+    foot_geom_xy: np.ndarray  # (T, 4, 2)
+    contact_frame: np.ndarray  # (N,)
+    contact_geom: np.ndarray  # (N,) index into geom_names
+    contact_dist: np.ndarray  # (N,)
+    contact_pos: np.ndarray  # (N, 3) (floor at z = 0)
+    qpos: np.ndarray  # (T, nq) floor-shifted (floor at z = 0)
+    residual_force: np.ndarray | None = None  # (T,) N, NaN where undefined (first/last frame)
+    residual_torque: np.ndarray | None = None  # (T,) N m about the centre of mass
+    root_force: np.ndarray | None = None  # (T, 3) N the motion needs (gravity included), contacts off
+
+    @property
+    def num_frames(self) -> int:
+        return int(self.lowest_height.shape[0])
+
+    def contacts_at(self, t: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(geom index, signed distance, position) of the floor contacts of frame ``t``."""
+        sel = self.contact_frame == t
+        return self.contact_geom[sel], self.contact_dist[sel], self.contact_pos[sel]
+
+
+class Replayer:
+    """Replays poses on the humanoid. One instance owns one ``MjModel``/``MjData``; not thread-safe."""
+
+    def __init__(self, model_path: str | os.PathLike | None = None) -> None:
+        path = Path(model_path) if model_path is not None else default_model_path()
+        try:
+            self.model = mujoco.MjModel.from_xml_path(os.fspath(path))
+        except ValueError as err:
+            raise ValueError(f"{path}: cannot load the humanoid model: {err}") from None
+        self.model_path = path
+        self.data = mujoco.MjData(self.model)
+        m = self.model
+        self.body_ids = np.array([self._id(mujoco.mjtObj.mjOBJ_BODY, n, path) for n in JOINT_NAMES])
+        if m.nq != 7 + 4 * (NUM_JOINTS - 1):
+            raise ValueError(f"{path}: expected a free root and 21 ball joints (nq 91), got nq {m.nq}")
+        # qpos columns of every joint's quaternion, in SMPL order (body order in the XML differs).
+        jnt = [self._id(mujoco.mjtObj.mjOBJ_JOINT, n, path) for n in ("root",) + JOINT_NAMES[1:]]
+        adr = [int(m.jnt_qposadr[jnt[0]]) + 3] + [int(m.jnt_qposadr[i]) for i in jnt[1:]]
+        self._quat_cols = (np.array(adr)[:, None] + np.arange(4)).reshape(-1)
+        self._root_pos_cols = int(m.jnt_qposadr[jnt[0]]) + np.arange(3)
+        floor = self._id(mujoco.mjtObj.mjOBJ_GEOM, "floor", path)
+        self.floor_geom = floor
+        # Box-plane collision also reports box corners beyond the margin; keep the documented list only.
+        self._listed_within = float(m.geom_margin[floor])
+        self.geom_ids = np.array([g for g in range(m.ngeom) if g != floor])
+        self.geom_names = tuple(mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) for g in self.geom_ids)
+        self._geom_col = np.full(m.ngeom, -1)
+        self._geom_col[self.geom_ids] = np.arange(len(self.geom_ids))
+        types = m.geom_type[self.geom_ids]
+        known = (mujoco.mjtGeom.mjGEOM_CAPSULE, mujoco.mjtGeom.mjGEOM_BOX, mujoco.mjtGeom.mjGEOM_SPHERE)
+        if not np.isin(types, known).all():
+            bad = self.geom_names[int(np.argmin(np.isin(types, known)))]
+            raise ValueError(f"{path}: geom {bad!r} is not a capsule, box or sphere")
+        self._caps = np.flatnonzero(types == mujoco.mjtGeom.mjGEOM_CAPSULE)
+        self._boxes = np.flatnonzero(types == mujoco.mjtGeom.mjGEOM_BOX)
+        self._spheres = np.flatnonzero(types == mujoco.mjtGeom.mjGEOM_SPHERE)
+        self.foot_cols = np.array([self.geom_names.index(n) for n in FOOT_GEOMS])
+        self.site_names = tuple(mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_SITE, s) for s in range(m.nsite))
+        self.body_weight = float(m.body_mass.sum() * np.linalg.norm(m.opt.gravity))
+        # Rest geometry of the packaged skeleton, so per-clip offsets can move the shapes along.
+        self._rest_body_pos = m.body_pos.copy()
+        self._rest_geom_pos = m.geom_pos.copy()
+        self._rest_geom_quat = m.geom_quat.copy()
+        self._rest_geom_size = m.geom_size.copy()
+        self._rest_site_pos = m.site_pos.copy()
+        self._residual = None
+
+    def _id(self, kind: mujoco.mjtObj, name: str, path: Path) -> int:
+        """Id of a named model element; a clear error naming the file if it is missing."""
+        i = mujoco.mj_name2id(self.model, kind, name)
+        if i < 0:
+            raise ValueError(f"{path}: the humanoid has no {kind.name[6:].lower()} named {name!r}")
+        return int(i)
+
+    # --------------------------------------------------------------------------------------- skeleton
+    @property
+    def offsets(self) -> np.ndarray:
+        """(22, 3) current rest offsets (row 0: zero; the pelvis is placed by the free joint)."""
+        off = self.model.body_pos[self.body_ids].copy()
+        off[0] = 0.0
+        return off
+
+    def set_offsets(self, offsets: np.ndarray) -> None:
+        """Use a clip's skeleton without rebuilding the XML: set ``body_pos`` of bodies 1..21 to ``offsets``.
+
+        Shapes follow their bone: each geom/site of a body with one child is rotated and scaled by the
+        similarity that maps the packaged bone (joint -> child) onto the new one (capsule half-lengths are
+        scaled; radii, box sizes and masses stay)."""
+        offsets = np.asarray(offsets, dtype=np.float64)
+        if offsets.shape != (NUM_JOINTS, 3) or not np.isfinite(offsets).all():
+            raise ValueError(f"offsets must be finite (22, 3), got {offsets.shape}")
+        m = self.model
+        kids: list[list[int]] = [[] for _ in range(NUM_JOINTS)]
+        for j in range(1, NUM_JOINTS):
+            kids[PARENTS[j]].append(j)
+        m.geom_pos[:] = self._rest_geom_pos
+        m.geom_quat[:] = self._rest_geom_quat
+        m.geom_size[:] = self._rest_geom_size
+        m.site_pos[:] = self._rest_site_pos
+        for j in range(NUM_JOINTS):
+            b = self.body_ids[j]
+            if j > 0:
+                m.body_pos[b] = offsets[j]
+            if len(kids[j]) != 1:
+                continue
+            old = self._rest_body_pos[self.body_ids[kids[j][0]]]
+            new = offsets[kids[j][0]]
+            scale = np.linalg.norm(new) / max(np.linalg.norm(old), 1e-9)
+            R = rotation_between(old, new)
+            if np.allclose(R, np.eye(3)) and abs(scale - 1.0) < 1e-12:
+                continue
+            qR = matrix_to_quat(R)
+            for g in np.flatnonzero(m.geom_bodyid == b):
+                m.geom_pos[g] = scale * R @ self._rest_geom_pos[g]
+                mujoco.mju_mulQuat(m.geom_quat[g], qR, self._rest_geom_quat[g])
+                if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_CAPSULE:
+                    m.geom_size[g, 1] = self._rest_geom_size[g, 1] * scale
+            for s in np.flatnonzero(m.site_bodyid == b):
+                m.site_pos[s] = scale * R @ self._rest_site_pos[s]
+
+    # -------------------------------------------------------------------------------------------- qpos
+    def qpos_from_pose(self, root_translation: np.ndarray, local_rotations: np.ndarray,
+                       floor_height: float = 0.0) -> np.ndarray:  # fmt: skip
+        """(T, nq) qpos of a pose sequence (vectorised); the body is shifted down by ``floor_height``."""
+        trans = np.asarray(root_translation, dtype=np.float64)
+        rot = np.asarray(local_rotations, dtype=np.float64)
+        if trans.ndim != 2 or trans.shape[1] != 3:
+            raise ValueError(f"root_translation must be (T, 3), got {trans.shape}")
+        if rot.shape != (trans.shape[0], NUM_JOINTS, 3, 3):
+            raise ValueError(f"local_rotations must be ({trans.shape[0]}, 22, 3, 3), got {rot.shape}")
+        bad = ~(np.isfinite(trans).all(axis=1) & np.isfinite(rot).reshape(len(rot), -1).all(axis=1))
+        if bad.any():
+            raise ValueError(f"pose has NaN/inf at frame {int(np.argmax(bad))}")
+        qpos = np.empty((trans.shape[0], self.model.nq))
+        qpos[:, self._root_pos_cols] = trans - np.array([0.0, 0.0, float(floor_height)])
+        qpos[:, self._quat_cols] = matrix_to_quat(rot).reshape(len(rot), -1)
+        return qpos
+
+    def pose_from_qpos(self, qpos: np.ndarray, floor_height: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+        """Inverse of :meth:`qpos_from_pose`: (root_translation (T, 3), local_rotations (T, 22, 3, 3))."""
+        qpos = np.atleast_2d(np.asarray(qpos, dtype=np.float64))
+        trans = qpos[:, self._root_pos_cols] + np.array([0.0, 0.0, float(floor_height)])
+        quats = qpos[:, self._quat_cols].reshape(len(qpos), NUM_JOINTS, 4)
+        return trans, quat_to_matrix(quats)
+
+    # ------------------------------------------------------------------------------------------ replay
+    def _bottoms(self, xpos: np.ndarray, xmat: np.ndarray) -> np.ndarray:
+        """(..., G) exact lowest z of each humanoid geom from (..., G, 3) centres and (..., G, 9) rotations."""
+        size = self.model.geom_size[self.geom_ids]
+        out = np.empty(xpos.shape[:-1])
+        c, b, s = self._caps, self._boxes, self._spheres
+        out[..., c] = xpos[..., c, 2] - np.abs(xmat[..., c, 8]) * size[c, 1] - size[c, 0]
+        out[..., b] = xpos[..., b, 2] - (np.abs(xmat[..., b, 6:9]) * size[b]).sum(axis=-1)
+        out[..., s] = xpos[..., s, 2] - size[s, 0]
+        return out
+
+    def support_points(self, xpos: np.ndarray, xmat: np.ndarray) -> np.ndarray:
+        """(..., K, 3) geom bottom points that can carry contact: the 8 corners of each box, the bottom of each
+        capsule end cap and of each sphere (world, floor at z = 0)."""
+        size = self.model.geom_size[self.geom_ids]
+        lead = xpos.shape[:-2]
+        R = xmat.reshape(lead + (-1, 3, 3))
+        down = np.array([0.0, 0.0, 1.0])
+        b, c, s = self._boxes, self._caps, self._spheres
+        corners = xpos[..., b, None, :] + np.einsum("...gij,gkj->...gki", R[..., b, :, :],
+                                                     _BOX_CORNERS[None] * size[b, None, :])  # fmt: skip
+        axis = R[..., c, :, :][..., 2] * size[c, 1, None]
+        caps = np.stack([xpos[..., c, :] + axis, xpos[..., c, :] - axis], axis=-2) - size[c, 0, None, None] * down
+        sph = (xpos[..., s, :] - size[s, 0, None] * down)[..., None, :]
+        flat = lambda a: a.reshape(lead + (-1, 3))  # noqa: E731
+        return np.concatenate([flat(corners), flat(caps), flat(sph)], axis=-2)
+
+    def frame(self, root_translation: np.ndarray, local_rotations: np.ndarray,
+              floor_height: float = 0.0) -> FrameResult:  # fmt: skip
+        """One frame (the environment's per-step check)."""
+        qpos = self.qpos_from_pose(np.asarray(root_translation)[None], np.asarray(local_rotations)[None],
+                                   floor_height)[0]  # fmt: skip
+        m, d = self.model, self.data
+        d.qpos[:] = qpos
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_collision(m, d)
+        xpos, xmat = d.geom_xpos[self.geom_ids], d.geom_xmat[self.geom_ids]
+        bottom = self._bottoms(xpos, xmat)
+        low = int(np.argmin(bottom))
+        fg = bottom[self.foot_cols]
+        geom, dist, pos = self._read_contacts()
+        shift = np.array([0.0, 0.0, float(floor_height)])
+        return FrameResult(
+            lowest_height=float(bottom[low]), lowest_geom=self.geom_names[low],
+            foot_height=np.array([fg[:2].min(), fg[2:].min()]), foot_geom_height=fg,
+            foot_geom_xy=xpos[self.foot_cols, :2].copy(), geom_bottom=bottom,
+            contact_geom=geom, contact_dist=dist, contact_pos=pos,
+            site_xpos={n: d.site_xpos[i] + shift for i, n in enumerate(self.site_names)})  # fmt: skip
+
+    def _read_contacts(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Floor contacts of the current ``data`` as (geom column, signed distance, position)."""
+        n = self.data.ncon
+        if n == 0:
+            return np.zeros(0, dtype=int), np.zeros(0), np.zeros((0, 3))
+        con = self.data.contact
+        g = con.geom[:n]
+        other = np.where(g[:, 0] == self.floor_geom, g[:, 1], g[:, 0])
+        keep = (g == self.floor_geom).any(axis=1) & (con.dist[:n] < self._listed_within)
+        return self._geom_col[other[keep]], con.dist[:n][keep].copy(), con.pos[:n][keep].copy()
+
+    def replay(self, root_translation: np.ndarray, local_rotations: np.ndarray, floor_height: float = 0.0,
+               fps: float = 60.0, residual: bool = True) -> ReplayResult:  # fmt: skip
+        """Replay a sequence: kinematics + collision per frame, heights in numpy over all frames, and (if
+        ``residual``) the root residual force of :mod:`jlm_env.physics.residual`."""
+        if not (np.isfinite(fps) and fps > 0):
+            raise ValueError(f"fps must be positive, got {fps}")
+        qpos = self.qpos_from_pose(root_translation, local_rotations, floor_height)
+        T, G = len(qpos), len(self.geom_ids)
+        m, d, ids = self.model, self.data, self.geom_ids
+        xpos = np.empty((T, G, 3))
+        xmat = np.empty((T, G, 9))
+        frames, geoms, dists, poss = [], [], [], []
+        for t in range(T):
+            d.qpos[:] = qpos[t]
+            mujoco.mj_kinematics(m, d)
+            mujoco.mj_collision(m, d)
+            xpos[t] = d.geom_xpos[ids]
+            xmat[t] = d.geom_xmat[ids]
+            if d.ncon:
+                g, dist, pos = self._read_contacts()
+                frames.append(np.full(len(g), t))
+                geoms.append(g)
+                dists.append(dist)
+                poss.append(pos)
+        bottom = self._bottoms(xpos, xmat)
+        fg = bottom[:, self.foot_cols]
+        cat = lambda parts, shape, dt: np.concatenate(parts) if parts else np.zeros(shape, dtype=dt)  # noqa: E731
+        result = ReplayResult(
+            fps=float(fps), floor_height=float(floor_height), body_weight=self.body_weight,
+            geom_names=self.geom_names, lowest_height=bottom.min(axis=1), lowest_geom=bottom.argmin(axis=1),
+            geom_bottom=bottom, foot_height=np.stack([fg[:, :2].min(axis=1), fg[:, 2:].min(axis=1)], axis=1),
+            foot_geom_height=fg, foot_geom_xy=xpos[:, self.foot_cols, :2].copy(),
+            contact_frame=cat(frames, (0,), int), contact_geom=cat(geoms, (0,), int),
+            contact_dist=cat(dists, (0,), float), contact_pos=cat(poss, (0, 3), float), qpos=qpos)  # fmt: skip
+        if residual:
+            from jlm_env.physics.residual import ResidualSolver
+
+            if self._residual is None:
+                self._residual = ResidualSolver(self.model)
+            points = self.support_points(xpos, xmat)
+            res = self._residual.solve(qpos, points, fps)
+            result.residual_force, result.residual_torque, result.root_force = res.force, res.torque, res.root_force
+        return result
+
