@@ -1,0 +1,118 @@
+"""The training loop: exact resume, DDP ranks agree, weight export loads as a tracker, CLI."""
+
+from __future__ import annotations
+
+import csv
+import os
+import socket
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import torch.multiprocessing as mp
+
+from jlm_env.cli import build_parser
+from policies.registry import make_tracker
+from policies.train import TrainConfig, train
+from tests.conftest import make_synthetic_clip
+
+torch.set_num_threads(1)
+
+
+def _clips() -> list:
+    return [make_synthetic_clip(120, seed=s) for s in range(3)]
+
+
+def _cfg(out: Path, **kw) -> TrainConfig:
+    base = dict(tracker="avatarposer", steps=6, batch_size=3, out=str(out), val_every=0, val_clips=1,
+                val_frames=45, log_every=1, checkpoint_every=100, window=8, threads=1)  # fmt: skip
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+def _losses(out: Path) -> list[str]:
+    with open(out / "train.csv", newline="") as f:
+        return [row["loss"] for row in csv.DictReader(f)]
+
+
+def test_kill_and_resume_gives_the_same_loss_curve_exactly(tmp_path: Path) -> None:
+    clips = _clips()
+    straight = train(_cfg(tmp_path / "a"), clips, clips[:1], progress=False)
+    half = train(_cfg(tmp_path / "b", stop_after=3), clips, clips[:1], progress=False)
+    assert half["steps"] == 3 and not (tmp_path / "b" / "last.pt").exists()
+    # A kill after the checkpoint leaves extra log rows behind; resume must drop them.
+    with open(tmp_path / "b" / "train.csv", "a") as f:
+        f.write("4,999.0,0.0,0.0,0,0,0\n")
+    resumed = train(_cfg(tmp_path / "b"), clips, clips[:1], resume=True, progress=False)
+    assert resumed["steps"] == 6
+    a, b = _losses(tmp_path / "a"), _losses(tmp_path / "b")
+    assert len(a) == 6 and a == b  # exact string equality of every logged loss
+    assert len(set(a)) > 1  # the loss changes (training happened)
+    assert straight["weights_sha256"] == resumed["weights_sha256"]
+    # A different seed gives a different curve (the check above can fail).
+    other = train(_cfg(tmp_path / "c", seed=1), clips, clips[:1], progress=False)
+    assert _losses(tmp_path / "c") != a and other["weights_sha256"] != straight["weights_sha256"]
+
+
+def test_exported_weights_load_as_a_tracker_and_validation_is_logged(tmp_path: Path) -> None:
+    clips = _clips()
+    summary = train(_cfg(tmp_path / "r", steps=4, val_every=2), clips, clips[:1], progress=False)
+    with open(tmp_path / "r" / "val.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert [int(r["step"]) for r in rows] == [2, 4]
+    assert all(np.isfinite(float(r["MPJPE"])) and float(r["MPJPE"]) > 0 for r in rows)
+    assert summary["best_val_mpjpe"] == min(float(r["MPJPE"]) for r in rows)
+    ck = torch.load(tmp_path / "r" / "last.pt", weights_only=True)
+    assert ck["tracker"] == "avatarposer" and ck["step"] == 4 and ck["config"]["window"] == 8
+    tracker = make_tracker("avatarposer", weights=tmp_path / "r" / "best.pt")
+    sig = np.random.default_rng(0).normal(size=(10, 54)).astype(np.float32)
+    assert tracker.predict(sig).shape == (10, 132)
+    assert (tmp_path / "r" / "tb").is_dir()
+
+
+def test_lr_schedule_drops_tenfold_at_sixty_percent(tmp_path: Path) -> None:
+    train(_cfg(tmp_path / "s", steps=10), _clips(), _clips()[:1], progress=False)
+    with open(tmp_path / "s" / "train.csv", newline="") as f:
+        lr = {int(r["step"]): float(r["lr"]) for r in csv.DictReader(f)}
+    assert lr[5] == pytest.approx(1e-4) and lr[6] == pytest.approx(1e-5) and lr[10] == pytest.approx(1e-5)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _ddp_worker(rank: int, world: int, port: int, out: str, results: dict) -> None:
+    os.environ.update(MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port), RANK=str(rank), WORLD_SIZE=str(world),
+                      LOCAL_RANK=str(rank))  # fmt: skip
+    torch.set_num_threads(1)
+    clips = _clips()
+    summary = train(_cfg(Path(out), steps=3, device="cpu"), clips, clips[:1], progress=False)
+    results[rank] = (summary["weights_sha256"], summary["world_size"])
+    torch.distributed.destroy_process_group()
+
+
+def test_ddp_two_cpu_ranks_end_with_the_same_weights(tmp_path: Path) -> None:
+    with mp.Manager() as manager:
+        results = manager.dict()
+        mp.spawn(_ddp_worker, args=(2, _free_port(), str(tmp_path / "ddp"), results), nprocs=2, join=True)
+        res = dict(results)
+    assert res[0][1] == 2 and res[1][1] == 2
+    assert res[0][0] == res[1][0]
+    # The two ranks saw different batches, so DDP's gradient averaging is what made them equal: a
+    # single-process run on rank 0's batches alone ends elsewhere.
+    single = train(_cfg(tmp_path / "single", steps=3), _clips(), _clips()[:1], progress=False)
+    assert single["weights_sha256"] != res[0][0]
+
+
+def test_cli_parses_train_options_and_rejects_bad_ones(capsys: pytest.CaptureFixture) -> None:
+    args = build_parser().parse_args(["train", "--tracker", "jlm", "--config", "small", "--steps", "7",
+                                      "--batch-size", "5", "--bf16", "--resume", "--val-every", "3",
+                                      "--workers", "1", "--out", "runs/x", "--seed", "4", "--lr", "2e-4"])  # fmt: skip
+    assert (args.tracker, args.steps, args.batch_size, args.bf16, args.resume) == ("jlm", 7, 5, True, True)
+    assert (args.val_every, args.workers, args.seed, args.lr) == (3, 1, 4, 2e-4)
+    args.steps = 0
+    assert args.func(args) == 2
+    assert "steps" in capsys.readouterr().err
