@@ -1,0 +1,83 @@
+"""Floor height and foot-contact labels (AvatarJLM's recipe, conventions.md section 5).
+
+Floor: toe (10, 11) heights in frames where the toe moves < 5 mm/frame, clustered by a 1-D DBSCAN
+(eps 5 mm, min 3 samples); floor = median of the lowest cluster, minus 1 cm.
+Contacts: a joint moves < 5 mm/frame and is < 8 cm (ankles 7, 8) or < 4 cm (toes 10, 11) above the floor.
+Thresholds are per frame at 60 fps; at other rates they are scaled to the same speed (0.3 m/s).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from jlm_env.motion import CONTACT_JOINTS, MotionClip
+from jlm_env.skeleton import TOES
+
+STILL_PER_FRAME = 0.005  # m per frame at 60 fps
+REFERENCE_FPS = 60.0
+FLOOR_OFFSET = 0.01
+HEIGHT_LIMITS: tuple[float, ...] = (0.08, 0.08, 0.04, 0.04)  # ankles 7, 8, toes 10, 11
+
+
+def dbscan_1d(values: np.ndarray, eps: float, min_samples: int) -> np.ndarray:
+    """Labels (-1 = noise, else 0, 1, ... in increasing value order) of DBSCAN on 1-D data.
+
+    A point is core when at least ``min_samples`` points (itself included) lie within ``eps``; core points
+    closer than ``eps`` chain into one cluster; other points within ``eps`` of a core join its cluster."""
+    x = np.asarray(values, dtype=np.float64).ravel()
+    order = np.argsort(x, kind="stable")
+    s = x[order]
+    counts = np.searchsorted(s, s + eps, side="right") - np.searchsorted(s, s - eps, side="left")
+    core = counts >= min_samples
+    labels_sorted = np.full(s.size, -1)
+    core_idx = np.flatnonzero(core)
+    if core_idx.size:
+        breaks = np.diff(s[core_idx]) > eps
+        labels_sorted[core_idx] = np.concatenate([[0], np.cumsum(breaks)])
+        # Border points: the nearest core point within eps.
+        border = np.flatnonzero(~core)
+        pos = np.searchsorted(s[core_idx], s[border])
+        left = core_idx[np.clip(pos - 1, 0, core_idx.size - 1)]
+        right = core_idx[np.clip(pos, 0, core_idx.size - 1)]
+        dl, dr = np.abs(s[border] - s[left]), np.abs(s[right] - s[border])
+        nearest = np.where(dl <= dr, left, right)
+        ok = np.minimum(dl, dr) <= eps
+        labels_sorted[border[ok]] = labels_sorted[nearest[ok]]
+    labels = np.empty_like(labels_sorted)
+    labels[order] = labels_sorted
+    return labels
+
+
+def _speed_per_frame(pos: np.ndarray, fps: float) -> np.ndarray:
+    """(T, ...) displacement norm per frame, rescaled to 60 fps frames; frame 0 copies frame 1."""
+    d = np.linalg.norm(np.diff(pos, axis=0), axis=-1) * (fps / REFERENCE_FPS)
+    return np.concatenate([d[:1], d], axis=0) if d.shape[0] else np.zeros(pos.shape[:1] + pos.shape[2:-1])
+
+
+def estimate_floor(positions: np.ndarray, fps: float = 60.0, up: int = 2) -> float:
+    """Floor height (m) from (T, 22, 3) joint positions; the lowest toe height - 1 cm when no cluster forms."""
+    toes = positions[:, list(TOES)]
+    if toes.shape[0] == 0:
+        raise ValueError("cannot estimate the floor of an empty clip")
+    still = _speed_per_frame(toes, fps) < STILL_PER_FRAME
+    heights = toes[..., up][still]
+    if heights.size:
+        labels = dbscan_1d(heights, eps=0.005, min_samples=3)
+        if (labels >= 0).any():
+            return float(np.median(heights[labels == 0]) - FLOOR_OFFSET)
+    return float(toes[..., up].min() - FLOOR_OFFSET)
+
+
+def contact_labels(positions: np.ndarray, floor: float, fps: float = 60.0, up: int = 2) -> np.ndarray:
+    """(T, 4) bool contacts of joints (7, 8, 10, 11) from (T, 22, 3) positions and the floor height."""
+    feet = positions[:, list(CONTACT_JOINTS)]
+    still = _speed_per_frame(feet, fps) < STILL_PER_FRAME
+    low = (feet[..., up] - floor) < np.array(HEIGHT_LIMITS)
+    return still & low
+
+
+def with_floor_and_contacts(clip: MotionClip) -> MotionClip:
+    """``clip`` with ``floor_height`` and ``contacts`` set."""
+    pos = clip.joint_positions
+    floor = estimate_floor(pos, clip.fps)
+    return clip.with_(floor_height=floor, contacts=contact_labels(pos, floor, clip.fps))

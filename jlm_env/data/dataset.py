@@ -1,0 +1,349 @@
+"""Folders of motion files -> folders of converted clips, and the protocol splits built on them.
+
+``import_folder`` converts every .bvh/.amc/.npz under a folder to ``out/<clip_id>.npz`` (60 fps, floor and
+contacts set), in parallel, resumably, keeping good clips when some files are bad, and indexes them in
+``out/index.json``. ``load_split`` does this on first use for the clips of one protocol split, in the cache.
+"""
+
+from __future__ import annotations
+
+import json
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Iterable
+
+from tqdm import tqdm
+
+from jlm_env.data.contacts import with_floor_and_contacts
+from jlm_env.data.protocols import Protocol, get_protocol
+from jlm_env.data.resample import MODES, resample as resample_clip
+from jlm_env.data.retarget import JointMap, MotionImportError
+from jlm_env.io_utils import atomic_write_json
+from jlm_env.motion import MotionClip
+from jlm_env.paths import cache_dir, shared_data_dir
+from jlm_env.skeleton import Skeleton
+
+INDEX_NAME = "index.json"
+INDEX_VERSION = 1
+SUFFIXES: dict[str, str] = {".bvh": "bvh", ".amc": "asf-amc", ".npz": "amass"}
+#: AMASS ships per-subject ``shape.npz`` files (betas only) beside the motions: not motions.
+_NOT_MOTIONS = {"shape.npz", INDEX_NAME}
+DATA_HELP = ("Get the CMU trials (BVH: the cgspeed conversion; or ASF/AMC from mocap.cs.cmu.edu) or AMASS, and "
+             "pass the folder as data_dir= (CLI: --data) or set $JLM_ENV_DATA (a folder holding cmu-bvh/ "
+             "and/or the AMASS subsets, e.g. CMU/, BioMotionLab_NTroje/, MPI_HDM05/).")  # fmt: skip
+
+
+@dataclass(frozen=True)
+class ImportOptions:
+    """How files become clips (recorded in the index: a change re-imports).
+
+    Attributes:
+        fps: target frame rate; resample: 'slerp' or 'stride'.
+        gender: target skeleton for BVH/ASF input ('neutral', 'male', 'female').
+        joint_map: a joint-map JSON file for non-CMU BVH/ASF skeletons (None: the CMU maps).
+        scale: metres per BVH/ASF unit (None: the format default).
+        asf_spine3: ASF bone driving SMPL Spine3 ('lowerneck' as for the BVH, or 'thorax').
+        amc_fps: AMC frame rate (AMC files do not store one).
+        body_model: AMASS body-model folder or .npz (None: the mean-shape table skeleton, with a warning).
+        paper_mode: AMASS on the male model with zero betas, as the reference pipelines do.
+    """
+
+    fps: float = 60.0
+    resample: str = "slerp"
+    gender: str = "neutral"
+    joint_map: str | None = None
+    scale: float | None = None
+    asf_spine3: str = "lowerneck"
+    amc_fps: float = 120.0
+    body_model: str | None = None
+    paper_mode: bool = False
+
+    def __post_init__(self) -> None:
+        if self.resample not in MODES:
+            raise ValueError(f"resample must be one of {MODES}, got {self.resample!r}")
+        if not self.fps > 0:
+            raise ValueError(f"fps must be positive, got {self.fps}")
+
+
+@dataclass
+class ImportReport:
+    """What :func:`import_folder` did: clip ids imported/skipped, and ``failed`` (source path -> error)."""
+
+    out: Path
+    imported: list[str] = field(default_factory=list)
+    skipped: list[str] = field(default_factory=list)
+    failed: dict[str, str] = field(default_factory=dict)
+
+    @property
+    def ok(self) -> bool:
+        return not self.failed
+
+    def summary(self) -> str:
+        lines = [f"{self.out}: {len(self.imported)} imported, {len(self.skipped)} already done, "
+                 f"{len(self.failed)} failed"]  # fmt: skip
+        lines += [f"  FAILED {src}: {err}" for src, err in sorted(self.failed.items())]
+        return "\n".join(lines)
+
+
+@dataclass
+class DatasetIndex:
+    """``out/index.json``: the converted clips of a folder.
+
+    ``clips`` maps clip id -> {frames, fps, source, format, skeleton, floor_height, size, mtime_ns}."""
+
+    root: Path
+    options: dict[str, Any]
+    clips: dict[str, dict[str, Any]]
+
+    @classmethod
+    def load(cls, root: str | Path) -> "DatasetIndex":
+        root = Path(root)
+        path = root / INDEX_NAME
+        if not path.is_file():
+            raise FileNotFoundError(f"{path}: no index (import a folder first: jlm-env data import SRC --out {root})")
+        try:
+            data = json.loads(path.read_text(encoding="utf-8"))
+            return cls(root, dict(data["options"]), dict(data["clips"]))
+        except (json.JSONDecodeError, KeyError, TypeError) as err:
+            raise ValueError(f"{path}: not a jlm-env dataset index ({err!r})") from None
+
+    def save(self) -> Path:
+        return atomic_write_json(self.root / INDEX_NAME, {"version": INDEX_VERSION, "options": self.options,
+                                                          "clips": dict(sorted(self.clips.items()))})  # fmt: skip
+
+    def clip_path(self, clip_id: str) -> Path:
+        return self.root / f"{clip_id}.npz"
+
+    def load_clip(self, clip_id: str) -> MotionClip:
+        if clip_id not in self.clips:
+            raise KeyError(f"{self.root / INDEX_NAME}: no clip {clip_id!r}")
+        return MotionClip.load(self.clip_path(clip_id))
+
+    @property
+    def total_frames(self) -> int:
+        return sum(int(c["frames"]) for c in self.clips.values())
+
+
+# ---------------------------------------------------------------------------------------- one file
+
+
+def clip_id_for(rel_path: str | Path) -> str:
+    """Clip id of a file relative to the imported folder: the path without suffix, '/' -> '__'."""
+    rel = Path(rel_path)
+    return "__".join(rel.with_suffix("").parts)
+
+
+def find_motion_files(src: str | Path) -> list[Path]:
+    """Every .bvh/.amc/.npz under ``src`` (sorted, relative to ``src``); AMASS ``shape.npz`` excluded."""
+    src = Path(src)
+    if not src.is_dir():
+        raise FileNotFoundError(f"{src}: no such folder. {DATA_HELP}")
+    return sorted(p.relative_to(src) for p in src.rglob("*")
+                  if p.suffix.lower() in SUFFIXES and p.name not in _NOT_MOTIONS and p.is_file())  # fmt: skip
+
+
+def read_motion_file(path: str | Path, options: ImportOptions = ImportOptions(), clip_id: str | None = None) -> MotionClip:
+    """Import one file at its own frame rate (no resampling, no contacts)."""
+    path = Path(path)
+    kind = SUFFIXES.get(path.suffix.lower())
+    joint_map = JointMap.from_json(options.joint_map) if options.joint_map else None
+    clip_id = clip_id or path.stem
+    if kind == "bvh":
+        from jlm_env.data.bvh import CGSPEED_SCALE, import_bvh
+
+        return import_bvh(path, joint_map, Skeleton.smpl(options.gender),
+                          scale=options.scale or CGSPEED_SCALE, clip_id=clip_id)  # fmt: skip
+    if kind == "asf-amc":
+        from jlm_env.data.asf_amc import import_amc
+
+        return import_amc(path, joint_map=joint_map, skeleton=Skeleton.smpl(options.gender), fps=options.amc_fps,
+                          spine3=options.asf_spine3, scale=options.scale, clip_id=clip_id)  # fmt: skip
+    if kind == "amass":
+        from jlm_env.data.amass import import_amass
+
+        return import_amass(path, body_model=options.body_model, paper_mode=options.paper_mode, clip_id=clip_id)
+    raise MotionImportError(f"{path}: unknown motion file type {path.suffix!r} (expected {', '.join(SUFFIXES)})")
+
+
+def convert_file(path: str | Path, options: ImportOptions = ImportOptions(), clip_id: str | None = None) -> MotionClip:
+    """Import one file, resample it to ``options.fps`` and set its floor and contacts."""
+    clip = read_motion_file(path, options, clip_id)
+    if clip.num_frames < 2:
+        raise MotionImportError(f"{path}: only {clip.num_frames} frame(s) after import (need at least 2)")
+    return with_floor_and_contacts(resample_clip(clip, options.fps, options.resample))
+
+
+def _stat(path: Path) -> tuple[int, int]:
+    st = path.stat()
+    return st.st_size, st.st_mtime_ns
+
+
+def _convert_job(src_path: str, out_path: str, clip_id: str, options: ImportOptions) -> dict[str, Any]:
+    """Worker: convert and save one file; returns its index entry (runs in a child process)."""
+    path = Path(src_path)
+    size, mtime = _stat(path)
+    clip = convert_file(path, options, clip_id)
+    clip.save(out_path)
+    return {"frames": clip.num_frames, "fps": clip.fps, "source": str(path), "format": clip.metadata.get("format"),
+            "skeleton": clip.metadata.get("skeleton"), "floor_height": clip.floor_height, "size": size,
+            "mtime_ns": mtime}  # fmt: skip
+
+
+# -------------------------------------------------------------------------------------- a folder
+
+
+def import_folder(
+    src: str | Path, out: str | Path, fps: float = 60.0, resample: str = "slerp", workers: int = 2,
+    progress: bool = True, only: Iterable[str | Path] | None = None, options: ImportOptions | None = None,
+    **option_fields: Any,
+) -> ImportReport:  # fmt: skip
+    """Convert the motion files under ``src`` to ``out/<clip_id>.npz`` and index them in ``out/index.json``.
+
+    Args:
+        fps, resample: target rate and method (see :mod:`jlm_env.data.resample`).
+        workers: processes (1 = in this process).
+        only: relative paths (under ``src``) to convert instead of every file found.
+        options: full :class:`ImportOptions` (``fps``/``resample``/``option_fields`` fill one otherwise).
+    Clips whose source size and mtime match the index (with the same options) are skipped; files that fail
+    are listed in the report and the rest is kept.
+    """
+    src, out = Path(src), Path(out)
+    options = options or ImportOptions(fps=fps, resample=resample, **option_fields)
+    rels = [Path(p) for p in only] if only is not None else find_motion_files(src)
+    if not src.is_dir():
+        raise FileNotFoundError(f"{src}: no such folder. {DATA_HELP}")
+    out.mkdir(parents=True, exist_ok=True)
+    opts = asdict(options)
+    try:
+        index = DatasetIndex.load(out)
+        if index.options != opts:
+            index = DatasetIndex(out, opts, {})  # other options: everything is redone
+    except FileNotFoundError:
+        index = DatasetIndex(out, opts, {})
+    report = ImportReport(out)
+    jobs: list[tuple[str, str, str]] = []
+    seen: dict[str, Path] = {}
+    for rel in rels:
+        path = src / rel
+        cid = clip_id_for(rel)
+        if cid in seen:
+            report.failed[str(path)] = f"clip id {cid!r} already used by {src / seen[cid]}"
+            continue
+        seen[cid] = rel
+        if not path.is_file():
+            report.failed[str(path)] = "file not found"
+            continue
+        entry = index.clips.get(cid)
+        if entry and index.clip_path(cid).is_file() and (entry.get("size"), entry.get("mtime_ns")) == _stat(path):
+            report.skipped.append(cid)
+            continue
+        index.clips.pop(cid, None)
+        jobs.append((str(path), str(index.clip_path(cid)), cid))
+
+    def done(cid: str, source: str, result: dict[str, Any] | BaseException) -> None:
+        if isinstance(result, BaseException):
+            msg = str(result) if isinstance(result, (ValueError, OSError)) else f"{type(result).__name__}: {result}"
+            report.failed[source] = msg if source in msg else f"{source}: {msg}"
+        else:
+            index.clips[cid] = result
+            report.imported.append(cid)
+            if len(report.imported) % 25 == 0:
+                index.save()  # progress survives a crash
+
+    bar = tqdm(total=len(jobs), desc=f"import {src.name}", unit="file", disable=not progress or not jobs)
+    if workers <= 1 or len(jobs) <= 1:
+        for source, target, cid in jobs:
+            try:
+                done(cid, source, _convert_job(source, target, cid, options))
+            except Exception as err:  # noqa: BLE001 - a bad file must not stop the others
+                done(cid, source, err)
+            bar.update()
+    else:
+        with ProcessPoolExecutor(max_workers=workers) as pool:
+            futures = {pool.submit(_convert_job, s, t, c, options): (c, s) for s, t, c in jobs}
+            for fut in as_completed(futures):
+                cid, source = futures[fut]
+                try:
+                    done(cid, source, fut.result())
+                except Exception as err:  # noqa: BLE001
+                    done(cid, source, err)
+                bar.update()
+    bar.close()
+    index.save()
+    return report
+
+
+# ------------------------------------------------------------------------------------------ splits
+
+
+def _source_folder(protocol: Protocol, data_dir: str | Path | None) -> Path:
+    """``data_dir/<source>`` or ``data_dir`` itself, whichever holds the protocol's data."""
+    base = Path(data_dir) if data_dir is not None else shared_data_dir()
+    if base is None:
+        raise FileNotFoundError(f"protocol {protocol.name}: no motion data found. {DATA_HELP}")
+    for cand in (base / protocol.source, base):
+        if protocol.source == "cmu-bvh" and cand.is_dir() and any(cand.glob("*.bvh")):
+            return cand
+        if protocol.source != "cmu-bvh" and cand.is_dir():
+            return cand
+    raise FileNotFoundError(f"protocol {protocol.name}: {base} holds no {protocol.source} data "
+                            f"(looked in {base / protocol.source} and {base}). {DATA_HELP}")  # fmt: skip
+
+
+def split_files(protocol: Protocol, split: str, folder: Path) -> list[Path]:
+    """Relative paths (under the source folder) of the files of a split."""
+    ids = protocol.ids(split)
+    if protocol.source == "cmu-bvh":
+        return [Path(f"{i}.bvh") for i in ids]
+    if not protocol.by_subset:
+        return [Path(i) for i in ids]
+    missing = [s for s in ids if not (folder / s).is_dir()]
+    if missing:
+        raise FileNotFoundError(f"{folder}: AMASS subset folder(s) {missing} not found. {DATA_HELP}")
+    return [Path(s) / p for s in ids for p in find_motion_files(folder / s)]
+
+
+def load_split(
+    protocol: str = "cmu-sample", split: str = "test", data_dir: str | Path | None = None,
+    cache: str | Path | None = None, fps: float = 60.0, progress: bool = True, *, resample: str = "slerp",
+    workers: int = 2, splits_dir: str | Path | None = None, body_model: str | None = None, paper_mode: bool = True,
+) -> list[MotionClip]:  # fmt: skip
+    """The clips of one split of a protocol, at ``fps`` with floor height and contacts set.
+
+    On first use the split's files are converted into ``cache`` (default ``cache_dir()/<source>``, e.g.
+    ``.cache/v1/cmu-bvh``; a suffix names a non-default rate/method/shape); later calls just load them.
+    ``data_dir`` (default ``$JLM_ENV_DATA`` or ``../shared/data``) holds ``cmu-bvh/`` or the AMASS subsets.
+    AMASS clips use the male model with zero betas unless ``paper_mode=False`` (true gender and shape).
+
+    Raises:
+        FileNotFoundError: no data, or files of the split missing (the message says how to get them).
+        MotionImportError: some files of the split could not be converted (each named).
+    """
+    proto = get_protocol(protocol, splits_dir)
+    folder = _source_folder(proto, data_dir)
+    rels = split_files(proto, split, folder)
+    missing = [str(folder / r) for r in rels if not (folder / r).is_file()]
+    if missing:
+        raise FileNotFoundError(f"protocol {protocol} ({split}): {len(missing)} file(s) missing, e.g. "
+                                f"{', '.join(missing[:3])}. {DATA_HELP}")  # fmt: skip
+    amass = proto.source == "amass"
+    options = ImportOptions(fps=fps, resample=resample, body_model=body_model if amass else None,
+                            paper_mode=paper_mode and amass)  # fmt: skip
+    if cache is None:
+        suffix = "" if (fps, resample) == (60.0, "slerp") else f"-{fps:g}fps-{resample}"
+        suffix += "-true-shape" if amass and not paper_mode else ""
+        suffix += "-bodymodel" if amass and body_model else ""
+        cache = cache_dir() / f"{proto.source}{suffix}"
+    cache = Path(cache)
+    report = import_folder(folder, cache, workers=workers, progress=progress, only=rels, options=options)
+    if report.failed:
+        raise MotionImportError(f"protocol {protocol} ({split}): {len(report.failed)} file(s) failed to import:\n"
+                                + "\n".join(f"  {k}: {v}" for k, v in sorted(report.failed.items())))  # fmt: skip
+    index = DatasetIndex.load(cache)
+    clips = [index.load_clip(clip_id_for(r)) for r in tqdm(rels, desc=f"load {protocol}/{split}", unit="clip",
+                                                          disable=not progress)]  # fmt: skip
+    for c in clips:
+        c.metadata.setdefault("protocol", protocol)
+    return clips
+

@@ -1,0 +1,306 @@
+"""Retargeting a source skeleton's motion onto the SMPL 22-joint body (the recipe of shared/data/README.md).
+
+Both BVH and ASF/AMC describe a tree of joints whose rest frames are all identity (world-aligned), so one
+:class:`SourceMotion` serves both. Per mapped SMPL joint j, A_j is the minimal rotation taking the SMPL rest
+bone (j -> its child) onto the source rest bone (mapped joint -> mapped child); then the SMPL global
+rotation is ``G_smpl,j = G_src,m(j) A_j`` and the local one ``G_parent^T G_j``, so every mapped SMPL bone
+points exactly where the source bone points. The root translation is the source root position in metres
+times the leg-length ratio; the Y-up -> Z-up turn Rx(+90) goes on the root.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from jlm_env import skeleton_tables
+from jlm_env.motion import MotionClip
+from jlm_env.rotations import Y_UP_TO_Z_UP, rotation_between
+from jlm_env.skeleton import JOINT_NAMES, NUM_JOINTS, PARENTS, Skeleton, forward_kinematics, local_rotations
+
+
+class MotionImportError(ValueError):
+    """A motion file could not be read; the message names the file and the line, frame or key."""
+
+
+def read_text(path: str | Path) -> list[str]:
+    """Lines of a text file (UTF-8, else Latin-1; CRLF/CR/LF all accepted)."""
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+    except OSError as err:
+        raise MotionImportError(f"{path}: cannot read ({err.strerror})") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError:
+        text = raw.decode("latin-1")
+    return text.splitlines()
+
+
+@dataclass
+class SourceMotion:
+    """A motion on the source skeleton, in source units (not metres) and the source world frame.
+
+    Attributes:
+        names: joint names (topological order: ``parents[j] < j``).
+        parents: parent index of each joint (-1 for the root).
+        offsets: (J, 3) rest offsets from the parent joint; rest orientation of every joint = identity.
+        local_rotations: (F, J, 3, 3) rotation of each joint relative to its parent.
+        root_translation: (F, 3) root joint position.
+        fps: frame rate.
+        translations: optional (F, J, 3) per-frame offsets (joints with position channels), else None.
+        end_sites: names of joints that are end sites (no rotation of their own).
+        unit_scale: metres per source unit.
+    """
+
+    names: list[str]
+    parents: tuple[int, ...]
+    offsets: np.ndarray
+    local_rotations: np.ndarray
+    root_translation: np.ndarray
+    fps: float
+    source: str = ""
+    translations: np.ndarray | None = None
+    end_sites: set[str] = field(default_factory=set)
+    unit_scale: float = 1.0
+    metadata: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def num_frames(self) -> int:
+        return int(self.local_rotations.shape[0])
+
+    def index(self, name: str) -> int:
+        try:
+            return self.names.index(name)
+        except ValueError:
+            raise MotionImportError(f"{self.source}: no joint named {name!r} (joints: {', '.join(self.names)})") from None
+
+    def rest_positions(self) -> np.ndarray:
+        """(J, 3) rest joint positions relative to the root (source units)."""
+        pos = np.zeros((len(self.names), 3))
+        for j, p in enumerate(self.parents):
+            if p >= 0:
+                pos[j] = pos[p] + self.offsets[j]
+        return pos
+
+    def forward_kinematics(self, frames: slice = slice(None)) -> tuple[np.ndarray, np.ndarray]:
+        """Global joint positions (F, J, 3) (source units) and rotations (F, J, 3, 3)."""
+        off = self.offsets if self.translations is None else self.translations[frames]
+        return forward_kinematics(self.local_rotations[frames], self.root_translation[frames], off, self.parents)
+
+    def drop_frames(self, keep: np.ndarray | slice) -> "SourceMotion":
+        """The motion restricted to frames ``keep`` (a slice or an index/bool array)."""
+        return SourceMotion(
+            names=self.names, parents=self.parents, offsets=self.offsets,
+            local_rotations=self.local_rotations[keep], root_translation=self.root_translation[keep],
+            fps=self.fps, source=self.source,
+            translations=None if self.translations is None else self.translations[keep],
+            end_sites=self.end_sites, unit_scale=self.unit_scale, metadata=dict(self.metadata))  # fmt: skip
+
+
+# ---------------------------------------------------------------------------------------- joint maps
+
+#: SMPL joint -> the child whose bone defines its A_j (22/23 are the SMPL hand joints, outside the 22).
+PRIMARY_CHILD: dict[int, int] = {1: 4, 2: 5, 3: 6, 4: 7, 5: 8, 6: 9, 7: 10, 8: 11, 9: 12, 12: 15, 13: 16,
+                                 14: 17, 16: 18, 17: 19, 18: 20, 19: 21, 20: 22, 21: 23}  # fmt: skip
+#: Names of the two SMPL joints past the 22 that a joint map may use to give the wrist bones' ends.
+HAND_NAMES: dict[str, int] = {"L_Hand": 22, "R_Hand": 23}
+_ALL_NAMES: tuple[str, ...] = JOINT_NAMES + tuple(HAND_NAMES)
+
+
+@dataclass(frozen=True)
+class JointMap:
+    """SMPL joint name -> source joint name. ``L_Hand``/``R_Hand`` name the source joint at the end of
+    the wrist bone. SMPL joints left out keep their parent's orientation (local identity).
+
+    Attributes:
+        mapping: the map.
+        name: what it is for (recorded in clip metadata).
+        scale: metres per source unit, or None to use the reader's own unit.
+    """
+
+    mapping: dict[str, str]
+    name: str = "custom"
+    scale: float | None = None
+
+    def __post_init__(self) -> None:
+        unknown = [k for k in self.mapping if k not in _ALL_NAMES]
+        if unknown:
+            raise MotionImportError(f"joint map {self.name!r}: unknown SMPL joint name(s) {unknown}; "
+                                    f"expected names from {', '.join(_ALL_NAMES)}")  # fmt: skip
+        if "Pelvis" not in self.mapping:
+            raise MotionImportError(f"joint map {self.name!r}: the key 'Pelvis' (the root) is required")
+
+    @classmethod
+    def from_json(cls, path: str | Path) -> "JointMap":
+        """Read ``{"smpl_joint": "source_joint", ...}`` (optionally ``"scale": metres_per_unit``)."""
+        path = Path(path)
+        try:
+            data = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, json.JSONDecodeError) as err:
+            raise MotionImportError(f"{path}: cannot read the joint map ({err})") from None
+        if not isinstance(data, dict):
+            raise MotionImportError(f"{path}: a joint map must be a JSON object {{smpl_joint: source_joint}}")
+        scale = data.pop("scale", None)
+        for k, v in data.items():
+            if not isinstance(v, str):
+                raise MotionImportError(f"{path}: key {k!r} must map to a source joint name (a string), got {v!r}")
+        if scale is not None and not (isinstance(scale, (int, float)) and scale > 0):
+            raise MotionImportError(f"{path}: key 'scale' must be a positive number, got {scale!r}")
+        try:
+            return cls(dict(data), name=str(path), scale=None if scale is None else float(scale))
+        except MotionImportError as err:
+            raise MotionImportError(f"{path}: {err}") from None
+
+    def source_index(self, src: "SourceMotion") -> dict[int, int]:
+        """SMPL joint index (0..23) -> source joint index; unknown source names raise naming the key."""
+        out = {}
+        for smpl_name, src_name in self.mapping.items():
+            if src_name not in src.names:
+                raise MotionImportError(
+                    f"{src.source}: joint map {self.name!r} key {smpl_name!r} names source joint {src_name!r}, "
+                    f"which the file does not have (joints: {', '.join(src.names)})")  # fmt: skip
+            out[_ALL_NAMES.index(smpl_name)] = src.names.index(src_name)
+        return out
+
+
+#: The CMU "cgspeed" BVH skeleton (shared/data/README.md): Spine3 <- Neck (lowerneck), wrist <- FingerBase.
+CMU_BVH_MAP = JointMap({
+    "Pelvis": "Hips", "L_Hip": "LeftUpLeg", "R_Hip": "RightUpLeg", "Spine1": "LowerBack",
+    "L_Knee": "LeftLeg", "R_Knee": "RightLeg", "Spine2": "Spine", "L_Ankle": "LeftFoot",
+    "R_Ankle": "RightFoot", "Spine3": "Neck", "L_Foot": "LeftToeBase", "R_Foot": "RightToeBase",
+    "Neck": "Neck1", "L_Collar": "LeftShoulder", "R_Collar": "RightShoulder", "Head": "Head",
+    "L_Shoulder": "LeftArm", "R_Shoulder": "RightArm", "L_Elbow": "LeftForeArm", "R_Elbow": "RightForeArm",
+    "L_Wrist": "LeftFingerBase", "R_Wrist": "RightFingerBase", "L_Hand": "LeftHandIndex1",
+    "R_Hand": "RightHandIndex1",
+}, name="cmu-bvh")  # fmt: skip
+
+
+def cmu_asf_map(spine3: str = "lowerneck") -> JointMap:
+    """The CMU ASF skeleton map; ``spine3`` is ``"lowerneck"`` (as for the BVH) or ``"thorax"``."""
+    if spine3 not in ("lowerneck", "thorax"):
+        raise ValueError(f"spine3 must be 'lowerneck' or 'thorax', got {spine3!r}")
+    m = {"Pelvis": "root", "Spine1": "lowerback", "Spine2": "upperback", "Spine3": spine3,
+         "Neck": "upperneck", "Head": "head"}  # fmt: skip
+    for side in "lr":
+        S = side.upper()
+        m.update({f"{S}_Hip": f"{side}femur", f"{S}_Knee": f"{side}tibia", f"{S}_Ankle": f"{side}foot",
+                  f"{S}_Foot": f"{side}toes", f"{S}_Collar": f"{side}clavicle", f"{S}_Shoulder": f"{side}humerus",
+                  f"{S}_Elbow": f"{side}radius", f"{S}_Wrist": f"{side}hand", f"{S}_Hand": f"{side}fingers"})  # fmt: skip
+    return JointMap(m, name=f"cmu-asf ({spine3})")
+
+
+# ------------------------------------------------------------------------------------------ retarget
+
+
+@dataclass(frozen=True)
+class Bone:
+    """A retargeted bone: SMPL joint ``joint`` -> ``child`` (22/23 = hands), source ``src_joint`` -> ``src_child``."""
+
+    joint: int
+    child: int
+    src_joint: int
+    src_child: int
+
+
+def mapped_bones(src: SourceMotion, joint_map: JointMap) -> list[Bone]:
+    """The SMPL bones whose direction the retargeting copies from the source."""
+    idx = joint_map.source_index(src)
+    return [Bone(j, c, idx[j], idx[c]) for j, c in PRIMARY_CHILD.items() if j in idx and c in idx]
+
+
+def hand_offsets(skeleton: Skeleton) -> np.ndarray | None:
+    """(2, 3) SMPL wrist -> hand rest offsets for the mean-shape skeletons, None for other skeletons."""
+    tables = {"neutral": skeleton_tables.NEUTRAL_OFFSETS, "male": skeleton_tables.MALE_OFFSETS,
+              "female": skeleton_tables.FEMALE_OFFSETS}  # fmt: skip
+    table = tables.get(skeleton.name)
+    if table is None or not np.allclose(np.array(table[:NUM_JOINTS]), skeleton.offsets):
+        return None
+    return np.array(table[NUM_JOINTS : NUM_JOINTS + 2])
+
+
+def _leg_length(rest: np.ndarray, pelvis: int, hip: int, knee: int, ankle: int) -> float:
+    """Same measure as :meth:`Skeleton.leg_length`: hip drop + thigh + shin."""
+    return float(abs(rest[hip, 1] - rest[pelvis, 1]) + np.linalg.norm(rest[knee] - rest[hip])
+                 + np.linalg.norm(rest[ankle] - rest[knee]))  # fmt: skip
+
+
+UP_AXES: dict[str, np.ndarray] = {"y": Y_UP_TO_Z_UP, "z": np.eye(3)}
+
+
+def retarget(
+    src: SourceMotion, joint_map: JointMap, skeleton: Skeleton | None = None, *, up: str = "y",
+    scale_legs: bool = True, clip_id: str = "", metadata: dict[str, Any] | None = None,
+) -> MotionClip:  # fmt: skip
+    """Retarget ``src`` onto ``skeleton`` (default neutral SMPL) by ``joint_map``; see the module docstring.
+
+    Args:
+        up: the source world's up axis ('y': turned to Z-up by Rx(+90); 'z': already Z-up).
+        scale_legs: multiply the root translation by SMPL leg length / source leg length.
+    """
+    skeleton = skeleton or Skeleton.smpl("neutral")
+    if up not in UP_AXES:
+        raise ValueError(f"up must be one of {sorted(UP_AXES)}, got {up!r}")
+    if src.num_frames == 0:
+        raise MotionImportError(f"{src.source}: the motion has no frames")
+    idx = joint_map.source_index(src)
+    unit = joint_map.scale if joint_map.scale is not None else src.unit_scale
+    rest = src.rest_positions() * unit
+    hands = hand_offsets(skeleton)
+    smpl_bone = {c: (skeleton.offsets[c] if c < NUM_JOINTS else (hands[c - NUM_JOINTS] if hands is not None else None))
+                 for c in PRIMARY_CHILD.values()}  # fmt: skip
+
+    A = {j: np.eye(3) for j in idx if j < NUM_JOINTS}
+    for bone in mapped_bones(src, joint_map):
+        target = smpl_bone[bone.child]
+        if target is not None:
+            A[bone.joint] = rotation_between(target, rest[bone.src_child] - rest[bone.src_joint])
+
+    src_pos, src_glob = src.forward_kinematics()
+    turn = UP_AXES[up]
+    glob = np.empty((src.num_frames, NUM_JOINTS, 3, 3))
+    for j in range(NUM_JOINTS):
+        if j in idx:
+            glob[:, j] = turn @ src_glob[:, idx[j]] @ A[j]
+        else:  # unmapped: rigidly follows its parent
+            glob[:, j] = glob[:, PARENTS[j]] if j > 0 else turn
+    s = 1.0
+    legs = [idx.get(k) for k in (0, 1, 4, 7)]
+    if scale_legs and None not in legs:
+        s = skeleton.leg_length() / _leg_length(rest, *legs)  # type: ignore[arg-type]
+    root = (src_pos[:, idx[0]] * (unit * s)) @ turn.T
+    meta = {"skeleton": skeleton.name, "joint_map": joint_map.name, "retarget_scale": s, "unit_scale": unit,
+            "source_fps": src.fps, **src.metadata, **(metadata or {})}  # fmt: skip
+    return MotionClip(src.fps, root, local_rotations(glob), skeleton.offsets, clip_id=clip_id,
+                      source=src.source, metadata=meta)  # fmt: skip
+
+
+def bone_direction_errors(src: SourceMotion, clip: MotionClip, joint_map: JointMap, up: str = "y") -> dict[str, float]:
+    """Largest angle (degrees, over frames) between each mapped SMPL bone of ``clip`` and its source bone.
+
+    ``clip`` must be the un-resampled output of :func:`retarget` for ``src``."""
+    if clip.num_frames != src.num_frames:
+        raise ValueError(f"{src.source}: clip has {clip.num_frames} frames, source {src.num_frames}")
+    hands = hand_offsets(clip.skeleton)
+    src_pos, _ = src.forward_kinematics()
+    pos, glob = clip.joint_positions, clip.global_rotations
+    turn = UP_AXES[up]
+    out = {}
+    for b in mapped_bones(src, joint_map):
+        if b.child < NUM_JOINTS:
+            ours = pos[:, b.child] - pos[:, b.joint]
+        elif hands is not None:
+            ours = glob[:, b.joint] @ hands[b.child - NUM_JOINTS]
+        else:
+            continue
+        theirs = (src_pos[:, b.src_child] - src_pos[:, b.src_joint]) @ turn.T
+        ours = ours / np.linalg.norm(ours, axis=-1, keepdims=True)
+        theirs = theirs / np.linalg.norm(theirs, axis=-1, keepdims=True)
+        cross = np.linalg.norm(np.cross(ours, theirs), axis=-1)
+        angle = np.degrees(np.arctan2(cross, np.sum(ours * theirs, axis=-1)))
+        out[f"{_ALL_NAMES[b.joint]}->{_ALL_NAMES[b.child]}"] = float(angle.max())
+    return out
