@@ -26,7 +26,7 @@
   </asset>
   <worldbody>
     <light name="sun" class="/" directional="true" castshadow="true" pos="0 0 4" dir="0.3 0.4 -1" diffuse="0.7 0.7 0.7" specular="0.2 0.2 0.2"/>
-    <geom name="floor" class="/" type="plane" contype="0" conaffinity="1" size="30 30 0.1" material="floor" margin="0.05" gap="0.05"/>
+    <geom name="floor" class="/" type="plane" contype="0" conaffinity="1" size="30 30 0.1" material="floor" margin="0" gap="0.05"/>
     <body name="Pelvis" pos="0 0 0.9367" quat="0.707107 0.707107 0 0">
       <freejoint name="root"/>
       <geom name="Pelvis" class="/" type="box" size="0.1069 0.0722 0.083" material="skin" density="3174.41" pos="0 -0.0121 -0.0055"/>

@@ -1,5 +1,7 @@
 """Metrics: pure functions shared by the environment and the evaluation harness."""
 
 from jlm_env.metrics.kinematic import UNITS, kinematic_metrics, mean_over_sequences
+from jlm_env.metrics.physical import UNITS as PHYSICAL_UNITS
+from jlm_env.metrics.physical import physical_metrics
 
-__all__ = ["UNITS", "kinematic_metrics", "mean_over_sequences"]
+__all__ = ["PHYSICAL_UNITS", "UNITS", "kinematic_metrics", "mean_over_sequences", "physical_metrics"]

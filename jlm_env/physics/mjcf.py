@@ -13,8 +13,10 @@ Model conventions (what :mod:`jlm_env.physics.replay` relies on):
 - Collision shapes are the neutral SMPL humanoid's (capsules, boxes), plus the hand boxes of SMPL joints
   22/23 attached to the wrist bodies at their offsets. Only humanoid-floor pairs collide (no self
   collision: ``contype=1, conaffinity=0`` on the body, the reverse on the floor).
-- The floor's ``margin = gap = FLOOR_MARGIN``: pairs closer than 5 cm are listed by ``mj_collision`` with
-  their signed distance, but only penetrating ones (distance < margin - gap = 0) produce force.
+- The floor has ``margin = 0, gap = FLOOR_GAP``: pairs closer than 5 cm are listed by ``mj_collision`` with
+  their signed distance, but only penetrating ones (distance < margin = 0) produce force. (MuJoCo 4
+  semantics: detection at ``margin + gap``, force below ``margin``; in MuJoCo 2/3 the gap was subtracted from
+  the margin instead, so this model needs MuJoCo >= 4 for inactive near-contacts.)
 - Densities are scaled so that the total mass is ``TOTAL_MASS``.
 """
 
@@ -35,7 +37,7 @@ from jlm_env.skeleton import JOINT_NAMES, NUM_JOINTS, PARENTS
 from jlm_env.skeleton_tables import NEUTRAL_GEOMS, NEUTRAL_OFFSETS
 
 TOTAL_MASS = 72.0  # kg
-FLOOR_MARGIN = 0.05  # m: contacts listed within this distance, force only on penetration
+FLOOR_GAP = 0.05  # m: contacts listed within this distance, force only on penetration
 FLOOR_FRICTION = 1.0
 OFFSCREEN = (1920, 1080)
 #: Hand shapes (SMPL joints 22, 23) and the wrist bodies that carry them.
@@ -135,7 +137,7 @@ def build_model(total_mass: float = TOTAL_MASS, density_scale: float = 1.0) -> m
     wb.add("light", name="sun", directional=True, pos=[0, 0, 4], dir=[0.3, 0.4, -1], diffuse=[0.7, 0.7, 0.7],
            specular=[0.2, 0.2, 0.2], castshadow=True)  # fmt: skip
     wb.add("geom", name="floor", type="plane", size=[30, 30, 0.1], material="floor", contype=0,
-           conaffinity=1, margin=FLOOR_MARGIN, gap=FLOOR_MARGIN)  # fmt: skip
+           conaffinity=1, margin=0.0, gap=FLOOR_GAP)  # fmt: skip
 
     bodies: list[mjcf.Element] = []
     for j in range(NUM_JOINTS):

@@ -2,7 +2,7 @@
 
 No simulation: each frame sets ``qpos`` from the pose and runs ``mj_kinematics`` + ``mj_collision``. Geom bottom
 heights are computed analytically (exact for capsules, boxes and spheres) from ``geom_xpos``/``geom_xmat`` in
-numpy over all frames at once; ``mj_collision`` gives the floor contact lists (pairs within the floor margin,
+numpy over all frames at once; ``mj_collision`` gives the floor contact lists (pairs within the floor gap,
 5 cm, with signed distance). The clip's floor is handled by shifting the body down by ``floor_height`` so the
 model's floor stays at z = 0; every height here is relative to the floor. Metric arithmetic lives in
 :mod:`jlm_env.metrics.physical`; this module only measures.
@@ -109,7 +109,7 @@ class Replayer:
         floor = self._id(mujoco.mjtObj.mjOBJ_GEOM, "floor", path)
         self.floor_geom = floor
         # Box-plane collision also reports box corners beyond the margin; keep the documented list only.
-        self._listed_within = float(m.geom_margin[floor])
+        self._listed_within = float(m.geom_margin[floor] + m.geom_gap[floor])
         self.geom_ids = np.array([g for g in range(m.ngeom) if g != floor])
         self.geom_names = tuple(mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) for g in self.geom_ids)
         self._geom_col = np.full(m.ngeom, -1)
@@ -185,6 +185,8 @@ class Replayer:
                     m.geom_size[g, 1] = self._rest_geom_size[g, 1] * scale
             for s in np.flatnonzero(m.site_bodyid == b):
                 m.site_pos[s] = scale * R @ self._rest_site_pos[s]
+        # Bounding volumes for the collision broad/mid phase follow the moved geoms (MuJoCo 4 changelog).
+        mujoco.mj_setConst(m, self.data)
 
     # -------------------------------------------------------------------------------------------- qpos
     def qpos_from_pose(self, root_translation: np.ndarray, local_rotations: np.ndarray,
