@@ -54,15 +54,6 @@ def test_wrong_pose_shape_is_refused(synthetic_clip):
         harness.predict_batched(Bad(), harness.clip_signals(synthetic_clip))
 
 
-def test_foot_contacts_rule():
-    pos = np.zeros((10, 22, 3))
-    pos[:, 8, 2] = 0.2  # right ankle lifted 20 cm: never in contact
-    pos[:, 10, 0] = np.arange(10) * 0.02  # left toe slides 2 cm/frame: never in contact
-    c = harness.foot_contacts(pos, floor=0.0)
-    assert c.shape == (10, 4)
-    assert c[:, 0].all() and not c[:, 1].any() and not c[:, 2].any() and c[:, 3].all()
-
-
 def _run(tmp_path, trackers, clips):
     run = RunFolder(tmp_path / "run")
     return run, harness.evaluate_clips(run, trackers, clips, progress=False)

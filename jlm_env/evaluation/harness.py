@@ -18,18 +18,16 @@ from typing import Any, Mapping, Protocol, Sequence
 import numpy as np
 from tqdm.auto import tqdm
 
+from jlm_env.data.contacts import contact_labels, estimate_floor
+
 from jlm_env.evaluation.results import GROUND_TRUTH, ClipEvaluation, RunFolder
 from jlm_env.metrics.kinematic import kinematic_metrics, per_frame_position_error, per_joint_position_error
 from jlm_env.motion import CONTACT_JOINTS, MotionClip
 from jlm_env.pose import head_aligned_translation, pose_to_rotations
 from jlm_env.signals import sparse_signal
-from jlm_env.skeleton import FEET, HEAD, forward_kinematics
+from jlm_env.skeleton import HEAD, forward_kinematics
 
 MODES: tuple[str, ...] = ("batched", "streaming")
-#: Contact rule of conventions.md section 5: speed below 5 mm/frame and height above the floor below
-#: 8 cm (ankles) or 4 cm (toes); used for the predicted contact timelines.
-CONTACT_SPEED = 0.005
-CONTACT_HEIGHT = {7: 0.08, 8: 0.08, 10: 0.04, 11: 0.04}
 
 
 class Tracker(Protocol):
@@ -65,10 +63,10 @@ def target_frames(clip: MotionClip) -> MotionClip:
 
 
 def floor_of(clip: MotionClip) -> float:
-    """The clip's floor height; without one (synthetic clips), the lowest foot joint over the clip."""
+    """The clip's floor height; without one (synthetic clips), estimated as the data importer does."""
     if clip.floor_height is not None:
         return float(clip.floor_height)
-    return float(clip.joint_positions[:, list(FEET), 2].min())
+    return estimate_floor(clip.joint_positions, clip.fps)
 
 
 def place_poses(poses: np.ndarray, head_positions: np.ndarray, offsets: np.ndarray,
@@ -94,9 +92,9 @@ def predict_streaming(tracker: Tracker, clip: MotionClip) -> np.ndarray:
     a time, as a live headset would feed it. The actions taken are the prediction."""
     import gymnasium as gym
 
-    import jlm_env.envs  # noqa: F401  (registers SparseBodyTrack-v0)
+    import jlm_env  # noqa: F401  (registers SparseBodyTrack-v0)
 
-    env = gym.make("SparseBodyTrack-v0", clips=[clip], observation="frame")
+    env = gym.make("SparseBodyTrack-v0", clips=[clip], observation="frame", physics=False, progress=False)
     try:
         tracker.reset()
         obs, _ = env.reset(seed=0)
@@ -124,18 +122,6 @@ def predict(tracker: Tracker, clip: MotionClip, mode: str = "batched") -> tuple[
 # ------------------------------------------------------------------------------------------ scoring
 
 
-def foot_contacts(positions: np.ndarray, floor: float) -> np.ndarray:
-    """(N, 22, 3) -> (N, 4) bool contacts of CONTACT_JOINTS by the section-5 rule (the first frame uses
-    the speed of the second)."""
-    feet = positions[:, list(CONTACT_JOINTS)]
-    if len(feet) < 2:
-        return np.zeros((len(feet), len(CONTACT_JOINTS)), dtype=bool)
-    speed = np.linalg.norm(np.diff(feet, axis=0), axis=-1)
-    speed = np.concatenate([speed[:1], speed], axis=0)
-    height = np.array([CONTACT_HEIGHT[j] for j in CONTACT_JOINTS])
-    return (speed < CONTACT_SPEED) & (feet[..., 2] - floor < height)
-
-
 def _contact_strings(contacts: np.ndarray) -> list[str]:
     return ["".join("1" if c else "0" for c in contacts[:, k]) for k in range(contacts.shape[1])]
 
@@ -151,13 +137,13 @@ def score(tracker_name: str, clip: MotionClip, motion: PlacedMotion, physical: d
     metrics = kinematic_metrics(motion.joint_positions, gt.joint_positions, motion.local_rotations,
                                 gt.local_rotations, floor, fps=clip.fps, joint_sets=joint_sets)  # fmt: skip
     metrics.update(physical or {})
-    gt_contacts = gt.contacts if gt.contacts is not None else foot_contacts(gt.joint_positions, floor)
+    gt_contacts = gt.contacts if gt.contacts is not None else contact_labels(gt.joint_positions, floor, clip.fps)
     return ClipEvaluation(
         tracker=tracker_name, clip_id=clip.clip_id, num_frames=len(gt), metrics=metrics,
         per_joint_error=per_joint_position_error(motion.joint_positions, gt.joint_positions).tolist(),
         per_frame_error=per_frame_position_error(motion.joint_positions, gt.joint_positions).tolist(),
         contacts_gt=_contact_strings(gt_contacts),
-        contacts_pred=_contact_strings(foot_contacts(motion.joint_positions, floor)),
+        contacts_pred=_contact_strings(contact_labels(motion.joint_positions, floor, clip.fps)),
         timings=dict(timings or {}),
     )  # fmt: skip
 
@@ -196,7 +182,7 @@ class PhysicsJudge:
 
     def replay(self, clip: MotionClip, motion: PlacedMotion) -> Any:
         self._replayer.set_offsets(clip.offsets)
-        return self._replayer.replay(motion.root_translation, motion.local_rotations, floor_of(clip))
+        return self._replayer.replay(motion.root_translation, motion.local_rotations, floor_of(clip), fps=clip.fps)
 
     def metrics(self, pred_replay: Any, gt_replay: Any, fps: float) -> dict[str, float]:
         return {k: float(v) for k, v in self._physical_metrics(pred_replay, gt_replay, fps).items()}
