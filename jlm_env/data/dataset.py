@@ -13,6 +13,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Iterable
 
+import numpy as np
 from tqdm import tqdm
 
 from jlm_env.data.contacts import with_floor_and_contacts
@@ -22,7 +23,7 @@ from jlm_env.data.retarget import JointMap, MotionImportError
 from jlm_env.io_utils import atomic_write_json
 from jlm_env.motion import MotionClip
 from jlm_env.paths import cache_dir, shared_data_dir
-from jlm_env.skeleton import Skeleton
+from jlm_env.skeleton import HEAD, TRACKED, Skeleton
 
 INDEX_NAME = "index.json"
 INDEX_VERSION = 1
@@ -347,3 +348,39 @@ def load_split(
         c.metadata.setdefault("protocol", protocol)
     return clips
 
+
+
+# ------------------------------------------------------------------------------------------- figures
+
+
+def speed_percentile(clip: MotionClip, joint: int, q: float = 95.0) -> float:
+    """``q``-th percentile over frames of a joint's speed |p(t+1) - p(t)| x fps (m/s)."""
+    p = clip.joint_positions[:, joint]
+    return float(np.percentile(np.linalg.norm(np.diff(p, axis=0), axis=-1) * clip.fps, q))
+
+
+def sanity_figures(index: DatasetIndex, speed_clips: Iterable[str] = ("07_01", "09_01"),
+                   progress: bool = False) -> dict[str, Any]:  # fmt: skip
+    """The checks of shared/data/README.md: total frames, head height (median over all frames, and the
+    range of per-clip medians; raw z and above the clip's floor), and 95th-percentile head / left-wrist /
+    right-wrist speeds of ``speed_clips`` (those present)."""
+    heads, above, per_clip = [], [], []
+    speeds: dict[str, list[float]] = {}
+    wanted = set(speed_clips)
+    for cid in tqdm(sorted(index.clips), desc="stats", unit="clip", disable=not progress):
+        clip = index.load_clip(cid)
+        z = clip.joint_positions[:, HEAD, 2]
+        heads.append(z)
+        above.append(z - (clip.floor_height or 0.0))
+        per_clip.append(float(np.median(z)))
+        if cid in wanted:
+            speeds[cid] = [round(speed_percentile(clip, j), 3) for j in TRACKED]
+    allz = np.concatenate(heads) if heads else np.zeros(0)
+    return {
+        "clips": len(index.clips), "frames": index.total_frames,
+        "minutes": round(sum(c["frames"] / c["fps"] for c in index.clips.values()) / 60.0, 2),
+        "median_head_height_m": round(float(np.median(allz)), 3) if allz.size else None,
+        "median_head_above_floor_m": round(float(np.median(np.concatenate(above))), 3) if allz.size else None,
+        "per_clip_median_head_m": [round(min(per_clip), 3), round(max(per_clip), 3)] if per_clip else None,
+        "p95_speed_head_lwrist_rwrist_m_s": speeds,
+    }  # fmt: skip

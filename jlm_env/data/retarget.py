@@ -199,18 +199,43 @@ def cmu_asf_map(spine3: str = "lowerneck") -> JointMap:
 
 @dataclass(frozen=True)
 class Bone:
-    """A retargeted bone: SMPL joint ``joint`` -> ``child`` (22/23 = hands), source ``src_joint`` -> ``src_child``."""
+    """A retargeted bone: SMPL joint ``joint`` -> ``child`` (22/23 = hands), source ``src_joint`` -> ``src_child``.
+
+    ``segments`` counts the source bones of non-zero length between the two source joints. With one, the
+    source bone turns rigidly with ``src_joint`` and the SMPL bone copies its direction exactly; with more
+    (e.g. ASF upperback + thorax for Spine2 -> Spine3) the direction is exact only at rest."""
 
     joint: int
     child: int
     src_joint: int
     src_child: int
+    segments: int = 1
+
+    @property
+    def name(self) -> str:
+        return f"{_ALL_NAMES[self.joint]}->{_ALL_NAMES[self.child]}"
 
 
 def mapped_bones(src: SourceMotion, joint_map: JointMap) -> list[Bone]:
     """The SMPL bones whose direction the retargeting copies from the source."""
     idx = joint_map.source_index(src)
-    return [Bone(j, c, idx[j], idx[c]) for j, c in PRIMARY_CHILD.items() if j in idx and c in idx]
+    bones = []
+    for j, c in PRIMARY_CHILD.items():
+        if j not in idx or c not in idx:
+            continue
+        k, path = idx[c], []
+        while k != idx[j]:
+            if k < 0:
+                raise MotionImportError(f"{src.source}: joint map {joint_map.name!r}: source joint "
+                                        f"{src.names[idx[c]]!r} ({_ALL_NAMES[c]}) is not below {src.names[idx[j]]!r} "
+                                        f"({_ALL_NAMES[j]})")  # fmt: skip
+            path.append(k)
+            k = src.parents[k]
+        segments = sum(1 for k in path if np.linalg.norm(src.offsets[k]) > 1e-9)
+        if segments == 1 and np.linalg.norm(src.offsets[path[-1]]) <= 1e-9:
+            segments = 2  # the one bone hangs below an intermediate joint that rotates on its own
+        bones.append(Bone(j, c, idx[j], idx[c], segments))
+    return bones
 
 
 def hand_offsets(skeleton: Skeleton) -> np.ndarray | None:
@@ -302,5 +327,5 @@ def bone_direction_errors(src: SourceMotion, clip: MotionClip, joint_map: JointM
         theirs = theirs / np.linalg.norm(theirs, axis=-1, keepdims=True)
         cross = np.linalg.norm(np.cross(ours, theirs), axis=-1)
         angle = np.degrees(np.arctan2(cross, np.sum(ours * theirs, axis=-1)))
-        out[f"{_ALL_NAMES[b.joint]}->{_ALL_NAMES[b.child]}"] = float(angle.max())
+        out[b.name] = float(angle.max())
     return out

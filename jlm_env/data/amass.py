@@ -1,0 +1,174 @@
+"""AMASS ``.npz`` motions (SMPL+H G and SMPL-X G variants) -> :class:`MotionClip`.
+
+AMASS is already in our frame: Z-up world, SMPL joints, axis-angle local rotations whose root part holds the
+Y-up -> Z-up turn. Only the skeleton needs choosing: with a body-model file (``v_template``, ``shapedirs``,
+``J_regressor``, ``kintree_table``), rest joints are ``J_regressor @ (v_template + shapedirs @ betas)``;
+"paper" mode uses the male model with zero betas, as the reference pipelines do. Without model files the
+mean-shape table skeleton of the gender is used (with a warning). The pelvis world position is
+``trans + J0`` (SMPL rotates the body about the rest pelvis joint J0, then translates by ``trans``).
+"""
+
+from __future__ import annotations
+
+import warnings
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from jlm_env.data.retarget import MotionImportError
+from jlm_env.motion import MotionClip
+from jlm_env.rotations import axis_angle_to_matrix
+from jlm_env.skeleton import GENDERS, NUM_JOINTS, PARENTS, Skeleton
+
+BODY_MODEL_KEYS = ("v_template", "shapedirs", "J_regressor", "kintree_table")
+
+
+def _load_npz(path: Path, what: str) -> dict[str, np.ndarray]:
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return {k: z[k] for k in z.files}
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as err:
+        raise MotionImportError(f"{path}: cannot read the {what} .npz ({err})") from None
+
+
+def _text(value: np.ndarray) -> str:
+    v = value.item() if value.shape == () else value
+    return v.decode("utf-8", "replace") if isinstance(v, bytes) else str(v)
+
+
+@dataclass
+class BodyModel:
+    """The parts of an SMPL-family model file needed for the rest skeleton."""
+
+    path: Path
+    v_template: np.ndarray  # (V, 3)
+    shapedirs: np.ndarray  # (V, 3, B)
+    J_regressor: np.ndarray  # (J, V)
+    parents: np.ndarray  # (J,)
+
+    @classmethod
+    def load(cls, path: str | Path) -> "BodyModel":
+        path = Path(path)
+        z = _load_npz(path, "body model")
+        missing = [k for k in BODY_MODEL_KEYS if k not in z]
+        if missing:
+            raise MotionImportError(f"{path}: body model lacks key(s) {missing} (needs {', '.join(BODY_MODEL_KEYS)})")
+        v, sd, jr, kt = (np.asarray(z[k]) for k in BODY_MODEL_KEYS)
+        V = v.shape[0] if v.ndim == 2 else -1
+        checks = [("v_template", v.ndim == 2 and v.shape[1] == 3, "(V, 3)"),
+                  ("shapedirs", sd.ndim == 3 and sd.shape[:2] == (V, 3), f"({V}, 3, B)"),
+                  ("J_regressor", jr.ndim == 2 and jr.shape[1] == V and jr.shape[0] >= NUM_JOINTS, f"(J>=22, {V})"),
+                  ("kintree_table", kt.ndim == 2 and kt.shape[0] == 2 and kt.shape[1] == jr.shape[0], "(2, J)")]  # fmt: skip
+        for key, ok, want in checks:
+            if not ok:
+                raise MotionImportError(f"{path}: body model key {key!r} has shape {z[key].shape}, expected {want}")
+        parents = kt[0].astype(np.int64)
+        parents[0] = -1
+        if tuple(int(p) for p in parents[:NUM_JOINTS]) != PARENTS:
+            raise MotionImportError(f"{path}: kintree_table parents {parents[:NUM_JOINTS].tolist()} are not SMPL's")
+        return cls(path, v.astype(np.float64), sd.astype(np.float64), jr.astype(np.float64), parents)
+
+    def rest_joints(self, betas: np.ndarray | None = None) -> np.ndarray:
+        """(J, 3) rest joint positions for shape ``betas`` (extra betas beyond the model's are ignored)."""
+        verts = self.v_template
+        if betas is not None and betas.size:
+            n = min(betas.size, self.shapedirs.shape[2])
+            verts = verts + self.shapedirs[:, :, :n] @ betas[:n]
+        return self.J_regressor @ verts
+
+    def skeleton(self, betas: np.ndarray | None = None, name: str = "body-model") -> Skeleton:
+        J = self.rest_joints(betas)[:NUM_JOINTS]
+        offsets = J.copy()
+        offsets[1:] = J[1:] - J[list(PARENTS[1:])]
+        return Skeleton(offsets, name=name)
+
+
+def find_body_model(folder: str | Path, gender: str) -> Path:
+    """The model file of ``gender`` in ``folder`` (or ``folder`` itself if it is a file). Layouts tried:
+    ``<gender>/model.npz`` (AMASS smplh), ``SMPLH_<GENDER>.npz``, ``SMPLX_<GENDER>.npz``, ``SMPL_<GENDER>.npz``."""
+    folder = Path(folder)
+    if folder.is_file():
+        return folder
+    cands = [folder / gender / "model.npz"] + [folder / f"{p}_{g}.npz" for p in ("SMPLH", "SMPLX", "SMPL", "smplh",
+                                               "smplx", "smpl") for g in (gender.upper(), gender)]  # fmt: skip
+    for c in cands:
+        if c.is_file():
+            return c
+    raise FileNotFoundError(f"{folder}: no {gender} body model (looked for {', '.join(str(c.relative_to(folder)) for c in cands[:4])}, ...)")
+
+
+def _pose_arrays(path: Path, z: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray, float]:
+    """(T, 22, 3) axis-angle, (T, 3) trans and the frame rate, from either AMASS variant."""
+    fps_key = next((k for k in ("mocap_framerate", "mocap_frame_rate") if k in z), None)
+    if fps_key is None:
+        raise MotionImportError(f"{path}: no frame rate (key 'mocap_framerate' or 'mocap_frame_rate'); keys: {sorted(z)}")
+    try:
+        fps = float(z[fps_key])
+    except (TypeError, ValueError):
+        raise MotionImportError(f"{path}: key {fps_key!r} is not a number ({z[fps_key]!r})") from None
+    if not (np.isfinite(fps) and fps > 0):
+        raise MotionImportError(f"{path}: key {fps_key!r} must be a positive frame rate, got {fps}")
+    if "trans" not in z:
+        raise MotionImportError(f"{path}: no key 'trans' (keys: {sorted(z)})")
+    trans = np.asarray(z["trans"], dtype=np.float64)
+    if "poses" in z:
+        poses = np.asarray(z["poses"], dtype=np.float64)
+        if poses.ndim != 2 or poses.shape[1] not in (66, 72, 156, 159, 165):
+            raise MotionImportError(f"{path}: key 'poses' has shape {poses.shape}, expected (T, 156) SMPL+H or (T, 165) SMPL-X")
+        body = poses[:, : 3 * NUM_JOINTS]
+    elif "root_orient" in z and "pose_body" in z:
+        ro, pb = np.asarray(z["root_orient"], np.float64), np.asarray(z["pose_body"], np.float64)
+        if ro.ndim != 2 or ro.shape[1] != 3:
+            raise MotionImportError(f"{path}: key 'root_orient' has shape {ro.shape}, expected (T, 3)")
+        if pb.ndim != 2 or pb.shape[1] not in (63, 69) or pb.shape[0] != ro.shape[0]:
+            raise MotionImportError(f"{path}: key 'pose_body' has shape {pb.shape}, expected ({ro.shape[0]}, 63)")
+        body = np.concatenate([ro, pb[:, :63]], axis=1)
+    else:
+        raise MotionImportError(f"{path}: no pose: needs key 'poses' or keys 'root_orient' + 'pose_body' (keys: {sorted(z)})")
+    T = body.shape[0]
+    if T == 0:
+        raise MotionImportError(f"{path}: key 'poses' has zero frames")
+    if trans.shape != (T, 3):
+        raise MotionImportError(f"{path}: key 'trans' has shape {trans.shape}, expected ({T}, 3) to match the poses")
+    for key, arr in (("poses", body), ("trans", trans)):
+        bad = ~np.isfinite(arr).all(axis=1)
+        if bad.any():
+            raise MotionImportError(f"{path}: key {key!r} has NaN/inf at frame {int(np.argmax(bad))}")
+    return body.reshape(T, NUM_JOINTS, 3), trans, fps
+
+
+def import_amass(
+    path: str | Path, body_model: str | Path | None = None, paper_mode: bool = False, clip_id: str | None = None,
+) -> MotionClip:  # fmt: skip
+    """Read an AMASS motion file.
+
+    Args:
+        body_model: a model folder (see :func:`find_body_model`) or file; None -> the table skeleton.
+        paper_mode: male model, zero betas (the reference pipelines' choice), whatever the file says.
+    """
+    path = Path(path)
+    z = _load_npz(path, "AMASS motion")
+    aa, trans, fps = _pose_arrays(path, z)
+    gender = _text(z["gender"]).lower() if "gender" in z else "neutral"
+    if gender not in GENDERS:
+        raise MotionImportError(f"{path}: key 'gender' is {gender!r}, expected one of {GENDERS}")
+    betas = np.asarray(z.get("betas", np.zeros(0)), dtype=np.float64).ravel()
+    if not np.isfinite(betas).all():
+        raise MotionImportError(f"{path}: key 'betas' has NaN/inf")
+    model_gender, model_betas = ("male", None) if paper_mode else (gender, betas)
+    meta: dict[str, Any] = {"format": "amass", "gender": gender, "paper_mode": paper_mode, "source_fps": fps}
+    if body_model is not None:
+        model_path = find_body_model(body_model, model_gender)
+        skel = BodyModel.load(model_path).skeleton(model_betas, name=f"{model_gender}{'' if paper_mode else '+betas'}")
+        meta.update(skeleton=skel.name, body_model=str(model_path))
+    else:
+        warnings.warn(f"{path}: no body model given: using the mean-shape {model_gender} SMPL table skeleton "
+                      "(betas ignored); pass body_model= / --body-model for the true shape", stacklevel=2)  # fmt: skip
+        skel = Skeleton.smpl(model_gender)
+        meta.update(skeleton=skel.name, body_model=None)
+    local = axis_angle_to_matrix(aa)
+    pelvis = trans + skel.offsets[0]
+    return MotionClip(fps, pelvis, local, skel.offsets, clip_id=clip_id or path.stem, source=str(path), metadata=meta)
