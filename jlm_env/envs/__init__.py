@@ -1,0 +1,1 @@
+"""Gymnasium environments. The classes live in submodules (imported on use, not here)."""

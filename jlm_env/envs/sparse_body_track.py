@@ -1,0 +1,486 @@
+"""SparseBodyTrack-v0: drive a 22-joint SMPL body from a headset and two controllers, one frame per step.
+
+An episode replays one motion clip (or a segment of it). Each step the agent sees the sparse tracking
+signal (conventions.md section 3) and answers with a pose: 132 numbers, the root orientation and 21 local
+rotations in 6D (Gram-Schmidt applied, so any finite numbers are accepted). The body is placed by head
+alignment (its head joint on the tracked head), compared with the ground truth, and optionally checked in
+MuJoCo for floor contact and penetration.
+
+Episode timing: a clip of T frames gives T-1 steps; step k predicts clip frame ``start_frame + k`` from the
+signal of that frame (which uses frame ``start_frame + k - 1`` for its velocities). The episode ends with
+``truncated=True`` after its last frame, or ``terminated=True`` when the frame's MPJPE exceeds
+``terminate_mpjpe`` (off by default).
+
+Reward (default ``"mpjpe"``): minus the frame's MPJPE in metres. ``"exp_mpjpe"``: exp(-10 MPJPE).
+
+Per-step ``info``: ``clip_id``, ``frame`` (clip frame just predicted), ``mpjpe`` (m), ``joint_errors``
+(22,) m, ``contacts`` (4,) bool for joints (7, 8, 10, 11), ``penetration`` (m, >= 0), ``valid_frames``
+(rows of the next window observation that hold signal; the rest are zero padding at the front) and
+``tracker_valid`` (3,) of the next observation's frame. ``contacts``/``penetration`` come from MuJoCo when
+``physics=True``, else from the joint heights. At the episode's last step ``info`` adds ``metrics`` (the
+evaluation harness's functions on the whole episode, in their units: :data:`jlm_env.metrics.kinematic.UNITS`),
+``ground_truth_metrics`` (the same functions on the ground truth itself: its jitter, ground, skate) and
+``record`` (an :class:`EpisodeRecord` with every predicted and ground-truth array).
+
+Vector envs: Gymnasium's default autoreset mode (NEXT_STEP) works: the step after a done step resets.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from typing import Any, Sequence
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from jlm_env.envs.frame_kinematics import FrameKinematics
+from jlm_env.envs.noise import TRACKER_NAMES, TrackerNoise, apply_tracker_noise
+from jlm_env.metrics.kinematic import kinematic_metrics
+from jlm_env.motion import CONTACT_JOINTS, MotionClip
+from jlm_env.pose import POSE_DIM, rotations_to_pose
+from jlm_env.signals import SIGNAL_DIM, encode_tracker_poses
+from jlm_env.skeleton import HEAD, NUM_JOINTS, TRACKED
+
+OBSERVATION_LAYOUTS = ("window", "frame", "dict")
+TRANSLATIONS = ("head", "action", "ground_truth")
+REWARDS = ("mpjpe", "exp_mpjpe")
+#: Observation bounds: metres and metres per frame (a clip beyond them is refused at reset).
+POSITION_LIMIT = 1000.0
+VELOCITY_LIMIT = 1000.0
+#: Kinematic contact thresholds (conventions.md section 5): height above the floor, speed per frame.
+CONTACT_HEIGHTS = np.array([0.08, 0.08, 0.04, 0.04])
+CONTACT_SPEED = 0.005
+
+
+@dataclass
+class EpisodeRecord:
+    """Everything an episode predicted and the ground truth it was compared with (N = steps taken)."""
+
+    clip_id: str
+    fps: float
+    start_frame: int  # clip frame of step 0
+    floor_height: float
+    pred_local_rotations: np.ndarray  # (N, 22, 3, 3)
+    pred_root_translation: np.ndarray  # (N, 3)
+    pred_positions: np.ndarray  # (N, 22, 3)
+    gt_local_rotations: np.ndarray  # (N, 22, 3, 3)
+    gt_root_translation: np.ndarray  # (N, 3)
+    gt_positions: np.ndarray  # (N, 22, 3)
+    tracker_valid: np.ndarray  # (N, 3) bool
+    signal: np.ndarray  # (N, 54) float32, what the agent saw (noise included)
+    offsets: np.ndarray  # (22, 3) skeleton of the clip
+
+    @property
+    def num_frames(self) -> int:
+        return int(self.pred_positions.shape[0])
+
+    @property
+    def pred_pose(self) -> np.ndarray:
+        """(N, 132) predicted poses (6D of the Gram-Schmidt rotations)."""
+        return rotations_to_pose(self.pred_local_rotations)
+
+    def pred_clip(self) -> MotionClip:
+        return self._clip(self.pred_root_translation, self.pred_local_rotations, "pred")
+
+    def gt_clip(self) -> MotionClip:
+        return self._clip(self.gt_root_translation, self.gt_local_rotations, "gt")
+
+    def _clip(self, trans: np.ndarray, local: np.ndarray, tag: str) -> MotionClip:
+        if self.num_frames == 0:
+            raise ValueError("the episode has no predicted frames yet")
+        return MotionClip(self.fps, trans, local, self.offsets, floor_height=self.floor_height,
+                          clip_id=f"{self.clip_id}:{tag}", source="SparseBodyTrack-v0")  # fmt: skip
+
+
+def _box(low: float, high: float, shape: tuple[int, ...]) -> spaces.Box:
+    return spaces.Box(low=np.float32(low), high=np.float32(high), shape=shape, dtype=np.float32)
+
+
+def signal_bounds() -> tuple[np.ndarray, np.ndarray]:
+    """(54,) low/high of the sparse signal: 6D parts in [-1, 1], positions and velocities wide but finite."""
+    high = np.concatenate([np.ones(36), np.full(9, POSITION_LIMIT), np.full(9, VELOCITY_LIMIT)])
+    return (-high).astype(np.float32), high.astype(np.float32)
+
+
+def available_render_modes() -> list[str]:
+    """``rgb_array`` always (offscreen, MUJOCO_GL=egl/osmesa when headless), ``human`` with a display."""
+    has_display = bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+    return ["rgb_array", "human"] if has_display else ["rgb_array"]
+
+
+class SparseBodyTrackEnv(gym.Env):
+    """Full-body tracking from three 6-DoF trackers; see the module docstring for the protocol."""
+
+    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 60}
+
+    def __init__(
+        self,
+        clips: Sequence[MotionClip] | None = None,
+        protocol: str = "cmu-sample",
+        split: str = "test",
+        data_dir: str | os.PathLike | None = None,
+        fps: float = 60.0,
+        window: int = 41,
+        observation: str = "window",
+        translation: str = "head",
+        noise: TrackerNoise | dict | None = None,
+        reward: str = "mpjpe",
+        terminate_mpjpe: float | None = None,
+        physics: bool = True,
+        segment_frames: int | None = None,
+        render_mode: str | None = None,
+        width: int = 480,
+        height: int = 360,
+        progress: bool = True,
+    ) -> None:
+        """
+        Args:
+            clips: motion clips to play (all at ``fps``); None loads ``protocol``/``split`` from ``data_dir``.
+            protocol, split, data_dir: the data when ``clips`` is None (``data_dir`` None: ../shared/data or
+                $JLM_ENV_DATA; converted clips are cached on first use).
+            fps: frame rate of the episodes (60, the field's).
+            window: frames of the ``"window"`` observation (41, AvatarJLM's).
+            observation: ``"window"`` (W, 54), ``"frame"`` (54,) or ``"dict"`` (per tracker parts + mask).
+            translation: ``"head"`` (head alignment, default), ``"action"`` (135 numbers: the last 3 are
+                the pelvis position relative to the tracked head, metres) or ``"ground_truth"`` (pelvis on
+                the true pelvis: an oracle for studying rotations alone).
+            noise: tracker noise and dropout (:class:`TrackerNoise` or a dict of its fields; off by default).
+            reward: ``"mpjpe"`` (minus MPJPE in metres) or ``"exp_mpjpe"`` (exp(-10 MPJPE)).
+            terminate_mpjpe: end the episode (terminated) when a frame's MPJPE exceeds this (m).
+            physics: replay each frame in MuJoCo for contacts/penetration and add the physical metrics.
+            segment_frames: if set, each reset without options plays a random segment of this many frames.
+            render_mode: None, ``"rgb_array"`` or ``"human"``; width/height: size of rendered frames.
+        """
+        if observation not in OBSERVATION_LAYOUTS:
+            raise ValueError(f"observation must be one of {OBSERVATION_LAYOUTS}, got {observation!r}")
+        if translation not in TRANSLATIONS:
+            raise ValueError(f"translation must be one of {TRANSLATIONS}, got {translation!r}")
+        if reward not in REWARDS:
+            raise ValueError(f"reward must be one of {REWARDS}, got {reward!r}")
+        if int(window) < 1:
+            raise ValueError(f"window must be >= 1 frame, got {window}")
+        if terminate_mpjpe is not None and not (np.isfinite(terminate_mpjpe) and terminate_mpjpe > 0):
+            raise ValueError(f"terminate_mpjpe must be a positive number of metres or None, got {terminate_mpjpe}")
+        if segment_frames is not None and int(segment_frames) < 1:
+            raise ValueError(f"segment_frames must be >= 1 or None, got {segment_frames}")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
+        if int(width) < 1 or int(height) < 1:
+            raise ValueError(f"render size must be positive, got {width}x{height}")
+
+        # Instance metadata: "human" only where a display exists (check_env renders every listed mode).
+        self.metadata = {**type(self).metadata, "render_modes": available_render_modes()}
+        self.fps = float(fps)
+        self.window = int(window)
+        self.observation_layout = observation
+        self.translation = translation
+        self.noise = TrackerNoise.coerce(noise)
+        self.reward_kind = reward
+        self.terminate_mpjpe = None if terminate_mpjpe is None else float(terminate_mpjpe)
+        self.physics = bool(physics)
+        self.segment_frames = None if segment_frames is None else int(segment_frames)
+        self.render_mode = render_mode
+        self.width, self.height = int(width), int(height)
+        self.clips = self._load_clips(clips, protocol, split, data_dir, progress)
+        self._by_id = {c.clip_id: i for i, c in enumerate(self.clips)}
+
+        self.action_dim = POSE_DIM + (3 if translation == "action" else 0)
+        self.action_space = _box(-1.0, 1.0, (self.action_dim,))
+        self.observation_space = self._make_observation_space()
+
+        self._kin = FrameKinematics(self.clips[0].offsets)
+        self._phys: Any = None  # per-step MuJoCo checks (jlm_env.envs.step_physics), created on first reset
+        self._renderer: Any = None
+        self._episode: dict[str, Any] | None = None
+
+    # ------------------------------------------------------------------------------------ setup
+    def _load_clips(self, clips: Sequence[MotionClip] | None, protocol: str, split: str,
+                    data_dir: str | os.PathLike | None, progress: bool) -> list[MotionClip]:  # fmt: skip
+        if clips is None:
+            from jlm_env.data.dataset import load_split  # heavy: only when the default data is wanted
+
+            try:
+                clips = load_split(protocol=protocol, split=split, data_dir=data_dir, fps=self.fps,
+                                   progress=progress)  # fmt: skip
+            except FileNotFoundError as err:
+                raise FileNotFoundError(
+                    f"SparseBodyTrack-v0 found no motion data for protocol {protocol!r} split {split!r}: {err}\n"
+                    "Point the env at the data with gym.make('SparseBodyTrack-v0', data_dir='/path/to/data') "
+                    "(or set $JLM_ENV_DATA), or pass your own clips=[MotionClip, ...]."
+                ) from err
+        clips = list(clips)
+        if not clips:
+            raise ValueError("SparseBodyTrack-v0 needs at least one clip, got an empty list")
+        for c in clips:
+            if not isinstance(c, MotionClip):
+                raise TypeError(f"clips must be MotionClip objects, got {type(c).__name__}")
+            if abs(c.fps - self.fps) > 1e-6:
+                raise ValueError(f"clip {c.clip_id!r} is at {c.fps} fps but the env runs at {self.fps} fps; "
+                                 "resample it first (jlm_env.data) or pass fps=")  # fmt: skip
+            if c.num_frames < 2:
+                raise ValueError(f"clip {c.clip_id!r} has {c.num_frames} frame(s); an episode needs >= 2")
+        ids = [c.clip_id for c in clips]
+        if len(set(ids)) != len(ids):
+            raise ValueError("clip ids must be unique (reset(options={'clip_id': ...}) picks by id)")
+        return clips
+
+    def _make_observation_space(self) -> spaces.Space:
+        low, high = signal_bounds()
+        if self.observation_layout == "window":
+            return spaces.Box(np.tile(low, (self.window, 1)), np.tile(high, (self.window, 1)), dtype=np.float32)
+        if self.observation_layout == "frame":
+            return spaces.Box(low, high, dtype=np.float32)
+        part = spaces.Dict({
+            "rotation": _box(-1, 1, (6,)), "rotation_velocity": _box(-1, 1, (6,)),
+            "position": _box(-POSITION_LIMIT, POSITION_LIMIT, (3,)),
+            "velocity": _box(-VELOCITY_LIMIT, VELOCITY_LIMIT, (3,)),
+        })  # fmt: skip
+        return spaces.Dict({**{name: part for name in TRACKER_NAMES}, "valid": spaces.MultiBinary(3)})
+
+    def _floor(self, clip: MotionClip) -> float:
+        """The clip's floor; clips without one use their lowest ground-truth joint height."""
+        if clip.floor_height is not None:
+            return float(clip.floor_height)
+        return float(clip.joint_positions[..., 2].min())
+
+    # ------------------------------------------------------------------------------------ reset
+    def _choose_segment(self, options: dict[str, Any]) -> tuple[int, int, int]:
+        unknown = set(options) - {"clip_id", "start_frame", "num_frames"}
+        if unknown:
+            raise ValueError(f"unknown reset options {sorted(unknown)}; use clip_id, start_frame, num_frames")
+        if "clip_id" in options:
+            cid = options["clip_id"]
+            if cid not in self._by_id:
+                raise ValueError(f"unknown clip_id {cid!r}; this env has {len(self.clips)} clips, e.g. "
+                                 f"{list(self._by_id)[:5]}")  # fmt: skip
+            index = self._by_id[cid]
+        else:
+            index = int(self.np_random.integers(len(self.clips)))
+        T = self.clips[index].num_frames
+        num = options.get("num_frames", None if "start_frame" in options else self.segment_frames)
+        if num is not None:
+            num = int(num)
+            if not 1 <= num <= T - 1:
+                raise ValueError(f"num_frames must be in 1..{T - 1} for clip {self.clips[index].clip_id!r}, got {num}")
+        if "start_frame" in options:
+            start = int(options["start_frame"])
+        elif num is not None:
+            start = int(self.np_random.integers(1, T - num + 1))
+        else:
+            start = 1
+        if num is None:
+            num = T - start
+        if not (1 <= start and num >= 1 and start + num <= T):
+            raise ValueError(f"start_frame {start} + num_frames {num} must lie in 1..{T} (clip "
+                             f"{self.clips[index].clip_id!r} has {T} frames; frame 0 only feeds velocities)")  # fmt: skip
+        return index, start, num
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        index, start, n = self._choose_segment(dict(options or {}))
+        clip = self.clips[index]
+        track = list(TRACKED)
+        rot = clip.global_rotations[start - 1 : start + n, track]
+        pos = clip.joint_positions[start - 1 : start + n, track]
+        valid = np.ones((n + 1, 3), dtype=bool)
+        if self.noise.enabled:
+            rot, pos, valid = apply_tracker_noise(rot, pos, self.noise, self.np_random)
+        signal = encode_tracker_poses(rot, pos)
+        low, high = signal_bounds()
+        if not (np.all(signal >= low) and np.all(signal <= high)):
+            raise ValueError(f"clip {clip.clip_id!r} leaves the observation bounds (|position| <= {POSITION_LIMIT} m, "
+                             f"|velocity| <= {VELOCITY_LIMIT} m/frame)")  # fmt: skip
+        frames = slice(start, start + n)
+        self._kin.set_offsets(clip.offsets)
+        self._episode = {
+            "clip": clip, "start": start, "n": n, "k": 0, "floor": self._floor(clip),
+            "signal": signal, "valid": valid[1:], "head": pos[1:, 0].astype(np.float64),
+            "gt_pos": clip.joint_positions[frames], "gt_local": clip.local_rotations[frames],
+            "gt_trans": clip.root_translation[frames],
+            "pred_local": np.zeros((n, NUM_JOINTS, 3, 3)), "pred_pos": np.zeros((n, NUM_JOINTS, 3)),
+            "pred_trans": np.zeros((n, 3)), "contacts": np.zeros((n, 4), dtype=bool), "penetration": np.zeros(n),
+        }  # fmt: skip
+        if self.physics:
+            if self._phys is None:
+                from jlm_env.envs.step_physics import StepPhysics  # MuJoCo: only when physics is on
+
+                self._phys = StepPhysics()
+            self._phys.set_offsets(clip.offsets)
+            self._phys.begin(n, self._episode["floor"])
+        if self.render_mode == "human":
+            self.render()
+        return self._observation(0), self._base_info(0)
+
+    # ------------------------------------------------------------------------------------- step
+    def _check_action(self, action: Any) -> np.ndarray:
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != (self.action_dim,):
+            raise ValueError(f"action must have shape ({self.action_dim},) "
+                             f"({'root + 21 joints in 6D' + (' + pelvis offset' if self.action_dim > POSE_DIM else '')}), "
+                             f"got {a.shape}")  # fmt: skip
+        if not np.isfinite(a).all():
+            bad = "NaN" if np.isnan(a).any() else "inf"
+            raise ValueError(f"action contains {bad} at index {int(np.argmax(~np.isfinite(a)))}")
+        return a
+
+    def step(self, action: Any):
+        ep = self._episode
+        if ep is None:
+            raise RuntimeError("call reset() before step()")
+        if ep["k"] >= ep["n"]:
+            raise RuntimeError("the episode is over (truncated/terminated); call reset()")
+        a = self._check_action(action)
+        k = ep["k"]
+        kin = self._kin
+        local = kin.set_pose(a[:POSE_DIM])
+        if self.translation == "head":
+            p, _ = kin.forward(None)
+            trans = ep["head"][k] - p[HEAD]
+            pos = kin.translate(trans)
+        else:
+            trans = ep["head"][k] + a[POSE_DIM:] if self.translation == "action" else ep["gt_trans"][k]
+            pos, _ = kin.forward(trans)
+        ep["pred_local"][k] = local
+        ep["pred_pos"][k] = pos
+        ep["pred_trans"][k] = trans
+        diff = pos - ep["gt_pos"][k]
+        errors = np.sqrt(np.einsum("ij,ij->i", diff, diff))
+        mpjpe = float(errors.mean())
+        contacts, penetration = self._contacts(ep, k, local, trans, pos)
+        ep["contacts"][k] = contacts
+        ep["penetration"][k] = penetration
+        ep["k"] = k + 1
+
+        reward = -mpjpe if self.reward_kind == "mpjpe" else float(np.exp(-10.0 * mpjpe))
+        terminated = self.terminate_mpjpe is not None and mpjpe > self.terminate_mpjpe
+        truncated = not terminated and ep["k"] == ep["n"]
+        nxt = min(ep["k"], ep["n"] - 1)
+        info = self._base_info(nxt)
+        info.update(frame=ep["start"] + k, mpjpe=mpjpe, joint_errors=errors, contacts=contacts.copy(),
+                    penetration=penetration)  # fmt: skip
+        if terminated or truncated:
+            info.update(self.episode_summary())
+        if self.render_mode == "human":
+            self.render()
+        return self._observation(nxt), reward, bool(terminated), bool(truncated), info
+
+    def _contacts(self, ep: dict[str, Any], k: int, local: np.ndarray, trans: np.ndarray,
+                  pos: np.ndarray) -> tuple[np.ndarray, float]:  # fmt: skip
+        """Foot contacts (4,) and penetration (m) of the frame: MuJoCo's, or from the joint heights."""
+        if self.physics:
+            return self._phys.step(k, trans, local)
+        feet = pos[list(CONTACT_JOINTS)]
+        height = feet[:, 2] - ep["floor"]
+        slow = True if k == 0 else np.linalg.norm(feet - ep["pred_pos"][k - 1, list(CONTACT_JOINTS)], axis=-1) < CONTACT_SPEED
+        return (height < CONTACT_HEIGHTS) & slow, float(max(0.0, -pos[:, 2].min() + ep["floor"]))
+
+    # ------------------------------------------------------------------------------ observations
+    def _observation(self, k: int) -> Any:
+        ep = self._episode
+        s = ep["signal"]
+        if self.observation_layout == "window":
+            obs = np.zeros((self.window, SIGNAL_DIM), dtype=np.float32)
+            m = min(self.window, k + 1)
+            obs[self.window - m :] = s[k - m + 1 : k + 1]
+            return obs
+        if self.observation_layout == "frame":
+            return s[k].copy()
+        row = s[k]
+        out: dict[str, Any] = {}
+        for t, name in enumerate(TRACKER_NAMES):
+            out[name] = {
+                "rotation": row[6 * t : 6 * t + 6].copy(), "rotation_velocity": row[18 + 6 * t : 24 + 6 * t].copy(),
+                "position": row[36 + 3 * t : 39 + 3 * t].copy(), "velocity": row[45 + 3 * t : 48 + 3 * t].copy(),
+            }  # fmt: skip
+        out["valid"] = ep["valid"][k].astype(np.int8)
+        return out
+
+    def _base_info(self, k: int) -> dict[str, Any]:
+        ep = self._episode
+        return {"clip_id": ep["clip"].clip_id, "valid_frames": min(self.window, k + 1),
+                "tracker_valid": ep["valid"][k].copy()}  # fmt: skip
+
+    # ---------------------------------------------------------------------------- episode results
+    def episode_record(self) -> EpisodeRecord:
+        """The frames predicted so far in this episode and their ground truth (copies)."""
+        ep = self._episode
+        if ep is None:
+            raise RuntimeError("no episode yet: call reset()")
+        k = ep["k"]
+        rec = EpisodeRecord(
+            clip_id=ep["clip"].clip_id, fps=self.fps, start_frame=ep["start"], floor_height=ep["floor"],
+            pred_local_rotations=ep["pred_local"][:k].copy(), pred_root_translation=ep["pred_trans"][:k].copy(),
+            pred_positions=ep["pred_pos"][:k].copy(), gt_local_rotations=ep["gt_local"][:k].copy(),
+            gt_root_translation=ep["gt_trans"][:k].copy(), gt_positions=ep["gt_pos"][:k].copy(),
+            tracker_valid=ep["valid"][:k].copy(), signal=ep["signal"][:k].copy(), offsets=ep["clip"].offsets,
+        )  # fmt: skip
+        return rec
+
+    def episode_summary(self) -> dict[str, Any]:
+        """``metrics``, ``ground_truth_metrics`` and ``record`` of the episode so far (what the last
+        step's info carries)."""
+        rec = self.episode_record()
+        if rec.num_frames == 0:
+            raise RuntimeError("no frame predicted yet in this episode")
+        metrics = kinematic_metrics(rec.pred_positions, rec.gt_positions, rec.pred_local_rotations,
+                                    rec.gt_local_rotations, rec.floor_height, self.fps)  # fmt: skip
+        gt_metrics = kinematic_metrics(rec.gt_positions, rec.gt_positions, rec.gt_local_rotations,
+                                       rec.gt_local_rotations, rec.floor_height, self.fps)  # fmt: skip
+        if self.physics:
+            from jlm_env.metrics.physical import physical_metrics
+
+            pred = self._phys.episode(self.fps)
+            gt = self._phys.ground_truth(rec.gt_root_translation, rec.gt_local_rotations, self.fps)
+            metrics.update(physical_metrics(pred, gt, self.fps))
+            gt_metrics.update(physical_metrics(gt, gt, self.fps))
+        return {"metrics": metrics, "ground_truth_metrics": gt_metrics, "record": rec}
+
+    def ground_truth_action(self, exact: bool = False) -> np.ndarray:
+        """The action that reproduces the ground truth of the frame the next step predicts.
+
+        float32 (in the action space; errors ~1e-8 m from rounding), or float64 with ``exact=True``
+        (errors ~1e-15 m)."""
+        ep = self._episode
+        if ep is None:
+            raise RuntimeError("call reset() before ground_truth_action()")
+        k = min(ep["k"], ep["n"] - 1)
+        local = ep["gt_local"][k]
+        pose = np.concatenate([local[:, :, 0], local[:, :, 1]], axis=-1).reshape(POSE_DIM)
+        if self.translation == "action":
+            pose = np.concatenate([pose, ep["gt_trans"][k] - ep["gt_pos"][k, HEAD]])
+        return pose if exact else pose.astype(np.float32)
+
+    # ------------------------------------------------------------------------------------ render
+    def render(self) -> np.ndarray | None:
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' to gym.make")
+            return None
+        if self._episode is None:
+            raise RuntimeError("call reset() before render()")
+        if self._renderer is None:
+            from jlm_env.envs.render import BodyRenderer
+
+            self._renderer = BodyRenderer(self.width, self.height, human=self.render_mode == "human")
+        ep = self._episode
+        k = ep["k"]
+        last = k - 1
+        gt = max(last, 0)
+        pred = None
+        if last >= 0:
+            pred = (ep["pred_trans"][last], ep["pred_local"][last],
+                    np.linalg.norm(ep["pred_pos"][last] - ep["gt_pos"][last], axis=-1))  # fmt: skip
+        return self._renderer.draw(ep["clip"].offsets, ep["floor"], (ep["gt_trans"][gt], ep["gt_local"][gt]), pred)
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    def __getstate__(self) -> dict[str, Any]:
+        """Picklable (for AsyncVectorEnv and checkpoints): the renderer is dropped and rebuilt on use; the
+        physics helper pickles its buffers and rebuilds its MuJoCo model."""
+        state = self.__dict__.copy()
+        state["_renderer"] = None
+        return state

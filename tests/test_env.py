@@ -1,0 +1,333 @@
+"""SparseBodyTrack-v0: registration, data, episodes, observations, actions, metrics, determinism, robustness."""
+
+from __future__ import annotations
+
+import importlib
+import pickle
+import tracemalloc
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from env_helpers import env_clips, gt_policy, make_env, rollout
+
+import jlm_env
+from jlm_env.envs.frame_kinematics import FrameKinematics
+from jlm_env.envs.noise import TrackerNoise, apply_tracker_noise, dropout_mask
+from jlm_env.metrics.kinematic import kinematic_metrics
+from jlm_env.metrics.physical import UNITS as PHYSICAL_UNITS
+from jlm_env.metrics.physical import physical_metrics
+from jlm_env.physics.replay import Replayer
+from jlm_env.pose import head_aligned_translation, pose_to_rotations
+from jlm_env.rotations import rot6d_to_matrix
+from jlm_env.signals import sparse_signal
+from jlm_env.skeleton import HEAD, TRACKED, Skeleton, forward_kinematics
+
+
+def random_policy(env: gym.Env) -> np.ndarray:
+    return env.action_space.sample()
+
+
+def test_registration_is_idempotent() -> None:
+    importlib.reload(jlm_env)
+    importlib.reload(jlm_env)
+    assert "SparseBodyTrack-v0" in gym.registry
+    assert gym.registry["SparseBodyTrack-v0"].entry_point == "jlm_env.envs.sparse_body_track:SparseBodyTrackEnv"
+
+
+def test_default_data_no_arguments(shared_data) -> None:
+    env = gym.make("SparseBodyTrack-v0")
+    u = env.unwrapped
+    assert len(u.clips) == 18 and all(c.floor_height is not None for c in u.clips)
+    obs, info = env.reset(seed=0, options={"clip_id": "09_10"})
+    assert obs.shape == (41, 54) and obs.dtype == np.float32 and info["valid_frames"] == 1
+    for _ in range(3):
+        obs, reward, terminated, truncated, info = env.step(u.ground_truth_action())
+        assert abs(reward) < 1e-6 and info["mpjpe"] < 1e-6
+    env.close()
+
+
+def test_missing_data_says_how_to_get_it(tmp_path) -> None:
+    with pytest.raises(FileNotFoundError, match="data_dir="):
+        gym.make("SparseBodyTrack-v0", data_dir=tmp_path)
+
+
+def test_ground_truth_action_gives_zero_error_through_the_whole_loop() -> None:
+    env = make_env()
+    _, rewards, info = rollout(env, gt_policy, options={"clip_id": "synthetic1"})
+    assert len(rewards) == 89  # T-1 steps
+    assert max(-r for r in rewards) < 1e-7
+    m = info["metrics"]
+    assert m["MPJPE"] < 1e-5 and m["MPJRE"] < 1e-4 and m["MPJVE"] < 1e-2 and m["H-PE"] < 1e-5
+    gt = info["ground_truth_metrics"]
+    for key in ("Jitter", "Ground", "Skate"):  # the prediction is the ground truth: same motion statistics
+        assert m[key] == pytest.approx(gt[key], rel=1e-4, abs=1e-6)
+    assert set(PHYSICAL_UNITS) <= set(m) and set(PHYSICAL_UNITS) <= set(gt)
+    for key in PHYSICAL_UNITS:
+        assert m[key] == pytest.approx(gt[key], rel=1e-4, abs=1e-5, nan_ok=True), key
+    # float64 action: exact to rounding
+    env2 = make_env(physics=False)
+    _, rewards, _ = rollout(env2, lambda e: e.unwrapped.ground_truth_action(exact=True))
+    assert max(-r for r in rewards) < 1e-12
+
+
+def test_random_action_gives_large_error_and_physics_metrics() -> None:
+    env = make_env()
+    env.action_space.seed(0)
+    _, rewards, info = rollout(env, random_policy)
+    assert np.mean(rewards) < -0.2  # metres: random joint rotations put the body far off
+    m = info["metrics"]
+    assert m["MPJPE"] > 20 and m["MPJRE"] > 30
+    assert all(np.isfinite(v) or np.isnan(v) for v in m.values())
+    assert info["record"].num_frames == len(rewards)
+
+
+def test_streaming_arrays_match_the_batched_path() -> None:
+    env = make_env(physics=False)
+    env.action_space.seed(1)
+    actions = []
+
+    def policy(e):
+        a = e.action_space.sample()
+        actions.append(a)
+        return a
+
+    _, _, info = rollout(env, policy, options={"clip_id": "synthetic0"})
+    rec = info["record"]
+    clip = env.unwrapped.clips[0]
+    local = pose_to_rotations(np.array(actions))
+    np.testing.assert_allclose(rec.pred_local_rotations, local, atol=1e-12)
+    head = clip.joint_positions[1:, HEAD]
+    trans = head_aligned_translation(local, clip.offsets, head)
+    np.testing.assert_allclose(rec.pred_root_translation, trans, atol=1e-12)
+    pos, _ = forward_kinematics(local, trans, clip.offsets)
+    np.testing.assert_allclose(rec.pred_positions, pos, atol=1e-12)
+    np.testing.assert_allclose(rec.pred_positions[:, HEAD], head, atol=1e-12)  # head alignment: exact head
+    batched = kinematic_metrics(pos, clip.joint_positions[1:], local, clip.local_rotations[1:],
+                                rec.floor_height, 60.0)  # fmt: skip
+    for key, value in batched.items():
+        assert info["metrics"][key] == pytest.approx(value, rel=1e-9), key
+
+
+def test_streamed_physics_matches_the_batched_replay() -> None:
+    env = make_env()
+    env.action_space.seed(2)
+    _, _, info = rollout(env, lambda e: 0.3 * e.action_space.sample() + e.unwrapped.ground_truth_action())
+    rec = info["record"]
+    replayer = Replayer()
+    replayer.set_offsets(rec.offsets)
+    pred = replayer.replay(rec.pred_root_translation, rec.pred_local_rotations, rec.floor_height, 60.0)
+    gt = replayer.replay(rec.gt_root_translation, rec.gt_local_rotations, rec.floor_height, 60.0)
+    batched = physical_metrics(pred, gt, 60.0)
+    for key, value in batched.items():
+        assert info["metrics"][key] == pytest.approx(value, rel=1e-9, abs=1e-12, nan_ok=True), key
+    assert info["metrics"]["Penetration"] > 0 or info["metrics"]["Floating"] > 0
+
+
+def test_observation_layouts_hold_the_sparse_signal() -> None:
+    clip = env_clips(1)[0]
+    signal = sparse_signal(clip.global_rotations, clip.joint_positions)
+    env = make_env(clips=[clip], window=5, physics=False)
+    obs, info = env.reset(seed=0)
+    assert info["valid_frames"] == 1 and np.all(obs[:4] == 0)
+    np.testing.assert_array_equal(obs[4], signal[0])
+    for k in range(1, 8):
+        obs, _, _, _, info = env.step(env.unwrapped.ground_truth_action())
+        m = min(5, k + 1)
+        assert info["valid_frames"] == m and info["frame"] == k
+        np.testing.assert_array_equal(obs[5 - m :], signal[k - m + 1 : k + 1])
+    frame_env = make_env(clips=[clip], observation="frame", physics=False)
+    obs, _ = frame_env.reset(seed=0)
+    np.testing.assert_array_equal(obs, signal[0])
+    dict_env = make_env(clips=[clip], observation="dict", physics=False)
+    obs, _ = dict_env.reset(seed=0)
+    assert obs in dict_env.observation_space
+    np.testing.assert_array_equal(obs["left_wrist"]["position"], signal[0, 39:42])
+    np.testing.assert_array_equal(obs["right_wrist"]["rotation"], signal[0, 12:18])
+    np.testing.assert_array_equal(obs["valid"], [1, 1, 1])
+
+
+def test_predicted_translation_action_layout() -> None:
+    env = make_env(translation="action", physics=False)
+    assert env.action_space.shape == (135,)
+    _, rewards, _ = rollout(env, gt_policy)
+    assert max(-r for r in rewards) < 1e-6
+    gt_env = make_env(translation="ground_truth", physics=False)
+    obs, _ = gt_env.reset(seed=0, options={"clip_id": "synthetic0"})
+    _, _, _, _, info = gt_env.step(gt_env.unwrapped.ground_truth_action())
+    assert info["joint_errors"][0] < 1e-6
+
+
+@pytest.mark.parametrize("bad, message", [
+    (np.zeros(131, np.float32), "shape"), (np.zeros((2, 132), np.float32), "shape"),
+    (np.full(132, np.nan, np.float32), "NaN"), (np.r_[np.zeros(131), np.inf].astype(np.float32), "inf"),
+])  # fmt: skip
+def test_bad_actions_raise_value_error_naming_the_problem(bad, message) -> None:
+    env = make_env(physics=False)
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=message):
+        env.unwrapped.step(bad)
+
+
+def test_degenerate_6d_columns_do_not_crash_mujoco() -> None:
+    env = make_env()
+    env.reset(seed=0)
+    zero = np.zeros(132, np.float32)
+    parallel = np.tile(np.array([1, 0, 0, 2, 0, 0], np.float32), 22)
+    tiny = np.full(132, 1e-30, np.float32)
+    for a in (zero, parallel, tiny, np.ones(132, np.float32)):
+        obs, reward, _, _, info = env.step(a)
+        assert np.isfinite(reward) and np.isfinite(info["joint_errors"]).all() and np.isfinite(info["penetration"])
+    rec = env.unwrapped.episode_record()
+    R = rec.pred_local_rotations
+    np.testing.assert_allclose(R @ np.swapaxes(R, -1, -2), np.broadcast_to(np.eye(3), R.shape), atol=1e-9)
+    np.testing.assert_allclose(np.linalg.det(R), 1.0, atol=1e-9)
+
+
+def test_segments_options_and_their_errors() -> None:
+    env = make_env(physics=False)
+    obs, info = env.reset(seed=0, options={"clip_id": "synthetic1", "start_frame": 10, "num_frames": 7})
+    _, rewards, info = rollout(env, gt_policy, seed=None,
+                               options={"clip_id": "synthetic1", "start_frame": 10, "num_frames": 7})  # fmt: skip
+    assert len(rewards) == 7 and info["frame"] == 16 and info["record"].start_frame == 10
+    obs, info = env.reset(options={"num_frames": 12})  # random start
+    assert env.unwrapped.episode_record().gt_positions.shape[0] == 0
+    with pytest.raises(ValueError, match="unknown clip_id"):
+        env.reset(options={"clip_id": "nope"})
+    with pytest.raises(ValueError, match="num_frames"):
+        env.reset(options={"clip_id": "synthetic0", "num_frames": 90})
+    with pytest.raises(ValueError, match="start_frame"):
+        env.reset(options={"clip_id": "synthetic0", "start_frame": 0})
+    with pytest.raises(ValueError, match="unknown reset options"):
+        env.reset(options={"clip": "synthetic0"})
+    seg = make_env(physics=False, segment_frames=5)
+    _, rewards, _ = rollout(seg, gt_policy)
+    assert len(rewards) == 5
+
+
+def test_failure_cutoff_terminates() -> None:
+    env = make_env(physics=False, terminate_mpjpe=0.05)
+    env.reset(seed=0)
+    _, _, terminated, truncated, info = env.step(np.zeros(132, np.float32) + 0.3)
+    assert terminated and not truncated and "metrics" in info
+    env.reset(seed=0)
+    _, _, terminated, truncated, _ = env.step(env.unwrapped.ground_truth_action())
+    assert not terminated and not truncated
+
+
+def test_noise_is_seeded_and_dropout_holds_the_last_pose() -> None:
+    noise = {"position_std": 0.01, "rotation_std": 0.02, "dropout_rate": 0.05, "dropout_mean_frames": 10}
+    runs = []
+    for seed in (3, 3, 4):
+        env = make_env(noise=noise, physics=False)
+        env.action_space.seed(seed)
+        obs, rewards, info = rollout(env, random_policy, seed=seed)
+        runs.append((np.array(obs), np.array(rewards), info["record"].tracker_valid))
+    np.testing.assert_array_equal(runs[0][0], runs[1][0])
+    np.testing.assert_array_equal(runs[0][1], runs[1][1])
+    assert not np.array_equal(runs[0][0], runs[2][0])
+    valid = runs[0][2]
+    assert not valid.all() and valid[:, 0].all()  # hands drop out, the head does not (default)
+    # Dropped frames: the hand is frozen (zero velocity, identity rotation delta).
+    signal = rollout(make_env(noise=noise, physics=False, observation="frame"), gt_policy, seed=3)[0]
+    sig = np.array(signal[:-1])
+    k, t = np.argwhere(~valid)[0]
+    assert t in (1, 2)
+    np.testing.assert_allclose(sig[k, 45 + 3 * t : 48 + 3 * t], 0.0, atol=1e-7)
+    np.testing.assert_allclose(sig[k, 18 + 6 * t : 24 + 6 * t], [1, 0, 0, 0, 1, 0], atol=1e-6)
+    # Noise makes the GT action imperfect through head alignment but only by about the noise size.
+    _, rewards, _ = rollout(make_env(noise={"position_std": 0.01}, physics=False), gt_policy, seed=0)
+    assert 0.003 < -np.mean(rewards) < 0.03
+
+
+def test_noise_module_validation_and_mask() -> None:
+    with pytest.raises(ValueError, match="position_std"):
+        TrackerNoise(position_std=-1)
+    with pytest.raises(ValueError, match="dropout_rate"):
+        TrackerNoise(dropout_rate=2)
+    with pytest.raises(ValueError, match="unknown tracker noise fields"):
+        TrackerNoise.coerce({"sigma": 1})
+    rng = np.random.default_rng(0)
+    mask = dropout_mask(500, TrackerNoise(dropout_rate=0.2, dropout_trackers=(0, 1, 2)), rng)
+    assert mask[0].all() and not mask[1:].all()
+    rot = np.broadcast_to(np.eye(3), (50, 3, 3, 3)).copy()
+    pos = np.cumsum(np.ones((50, 3, 3)), axis=0)
+    r2, p2, v = apply_tracker_noise(rot, pos, TrackerNoise(dropout_rate=0.3), np.random.default_rng(1))
+    for t in np.flatnonzero(~v[:, 1]):
+        last = max(i for i in range(t) if v[i, 1])
+        np.testing.assert_array_equal(p2[t, 1], pos[last, 1])
+
+
+def test_pickle_mid_episode_continues_identically() -> None:
+    env = make_env(noise={"position_std": 0.01})
+    env.reset(seed=5)
+    for _ in range(3):
+        env.step(env.unwrapped.ground_truth_action())
+    clone = pickle.loads(pickle.dumps(env))
+    a = np.full(132, 0.2, np.float32)
+    for _ in range(5):
+        o1, r1, *_ , i1 = env.step(a)
+        o2, r2, *_ , i2 = clone.step(a)
+        np.testing.assert_array_equal(o1, o2)
+        assert r1 == r2 and i1["penetration"] == i2["penetration"]
+
+
+def _vector_rollout(vec: gym.vector.VectorEnv, steps: int) -> tuple[np.ndarray, int]:
+    obs, _ = vec.reset(seed=[0, 1])
+    rewards, episodes = [], 0
+    for _ in range(steps):
+        obs, reward, terminated, truncated, info = vec.step(vec.action_space.sample())
+        rewards.append(reward)
+        episodes += int(np.sum(terminated | truncated))
+    return np.array(rewards), episodes
+
+
+def test_sync_and_async_vector_envs() -> None:
+    clips = env_clips(2, frames=12)
+    kw = {"clips": clips, "physics": False}
+    fns = [lambda: gym.make("SparseBodyTrack-v0", **kw) for _ in range(2)]
+    sync = gym.vector.SyncVectorEnv(fns)
+    sync.action_space.seed(0)
+    r_sync, ep_sync = _vector_rollout(sync, 30)
+    asyn = gym.vector.AsyncVectorEnv(fns)
+    asyn.action_space.seed(0)
+    r_async, ep_async = _vector_rollout(asyn, 30)
+    asyn.close()
+    sync.close()
+    assert ep_sync >= 4 and ep_sync == ep_async  # 11 steps per episode, NEXT_STEP autoreset in between
+    np.testing.assert_array_equal(r_sync, r_async)
+
+
+def test_thousands_of_random_steps_and_resets_do_not_grow_memory() -> None:
+    env = make_env()
+    env.action_space.seed(0)
+    options = {"num_frames": 10}
+
+    def run(n: int) -> None:
+        env.reset(options=options)
+        for _ in range(n):
+            _, _, terminated, truncated, _ = env.step(env.action_space.sample())
+            if terminated or truncated:
+                env.reset(options=options)
+
+    run(300)  # warm up caches
+    tracemalloc.start()
+    before = tracemalloc.get_traced_memory()[0]
+    run(2000)
+    after = tracemalloc.get_traced_memory()[0]
+    tracemalloc.stop()
+    assert after - before < 2_000_000, f"memory grew by {after - before} bytes over 2000 steps"
+
+
+def test_frame_kinematics_matches_batched_fk() -> None:
+    rng = np.random.default_rng(0)
+    off = Skeleton.smpl("male").offsets
+    kin = FrameKinematics(off)
+    for pose in (rng.normal(size=132), np.zeros(132), np.tile([0, 1, 0, 0, -3, 0], 22).astype(float)):
+        R = kin.set_pose(pose).copy()
+        np.testing.assert_allclose(R, rot6d_to_matrix(pose.reshape(22, 6)), atol=1e-12)
+        p, G = kin.forward(np.array([0.1, 0.2, 0.3]))
+        pr, gr = forward_kinematics(R, np.array([0.1, 0.2, 0.3]), off)
+        np.testing.assert_allclose(p, pr, atol=1e-12)
+        np.testing.assert_allclose(G, gr, atol=1e-12)
+    assert TRACKED == (15, 20, 21)
