@@ -1,0 +1,335 @@
+"""AvatarJLM (Zheng et al., ICCV 2023): joint-relation modelling for full-body tracking, in one file.
+
+Read top to bottom:
+1. the input: the 54 sparse numbers laid out as AvatarJLM's 396 (non-tracked joints = 0.01);
+2. stage 1, per frame: a static embedding Linear(396 -> E) and a regressor to an initial pose, FK without
+   translation -> head-relative joint positions, local 6D -> global 6D along the tree, the tracked head and
+   hands replaced by the input's;
+3. tokens, per frame: 22 position + 22 rotation tokens and 1 input token (the detached static embedding, the
+   "EIF"), 45 in all, plus learned spatial and temporal embeddings;
+4. stage 2, per window: alternating post-norm spatial (the 45 tokens of a frame) and temporal (the frames
+   of a token) transformer layers, the input token reset to its embedded value after every layer;
+5. the head: flatten 45 tokens -> Linear -> GroupNorm -> LeakyReLU -> Linear(132) per frame.
+
+Configurations (:func:`named_config`): ``paper`` is the released network exactly (parameter names and
+shapes of the released checkpoints, ``{"params": state_dict}`` loads with no missing or unexpected keys;
+the released 6D conversions); ``small`` is a CPU-real-time size. Parts 1-3 depend on one frame only, so the
+streaming tracker (``policies.streaming``) computes them once per frame; ``small`` also moves the temporal
+embedding after the first spatial layer so that this layer is per-frame work too (cached); ``paper`` adds
+both embeddings before the first layer, as released.
+
+Output of ``forward`` (see ``policies.base``): ``pose`` (B, W, 132), ``stage1_pose`` (B, W, 132),
+``stage1_positions`` (B, W, 22, 3).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from jlm_env.rotations import (matrix_to_rot6d_torch, quat_to_matrix_torch, rot6d_to_matrix_raw_torch,
+                               rot6d_to_matrix_torch)  # fmt: skip
+from jlm_env.signals import SIGNAL_DIM
+from jlm_env.skeleton import HEAD, NUM_JOINTS, PARENTS, TRACKED, Skeleton, forward_kinematics_torch
+
+POSE_DIM = NUM_JOINTS * 6  # 132
+NUM_TOKENS = 2 * NUM_JOINTS + 1  # 45: positions, rotations, input token (last)
+
+
+@dataclass
+class AvatarJLMConfig:
+    input_dim: int = NUM_JOINTS * 18  # 396, AvatarJLM's per-frame input
+    static_dim: int = 1024  # stage-1 static embedding E
+    regressor_dim: int = 1024  # stage-1 regressor hidden width
+    token_dim: int = 512  # width of the 45 tokens
+    nhead: int = 8
+    ff_dim: int = 2048
+    dropout: float = 0.1
+    num_blocks: int = 6  # repetitions of [spatial layer, temporal layer]
+    head_dim: int = 1024  # hidden width of the final regressor
+    groups: int = 8  # GroupNorm groups of the final regressor
+    max_frames: int = 200  # length of the temporal embedding
+    window: int = 41  # inference window (frames)
+    body: str = "male"  # FK skeleton: the references' male, zero-betas body
+    rot6d: str = "raw"  # "raw": the released [c1, c2, c1 x c2] paths; "gram_schmidt": proper rotations
+    fill: float = 0.01  # value of the non-tracked joints in the 396 input and of masked tokens
+    replace_tracked: bool = True  # stage 1: tracked positions/rotations replaced by the input's
+    temporal_after_first_spatial: bool = False  # True: the first spatial layer is per-frame (cacheable)
+
+
+CONFIGS: dict[str, AvatarJLMConfig] = {
+    "paper": AvatarJLMConfig(),
+    "small": AvatarJLMConfig(static_dim=256, regressor_dim=256, token_dim=64, nhead=4, ff_dim=128,
+                             num_blocks=2, head_dim=256, body="neutral", rot6d="gram_schmidt",
+                             temporal_after_first_spatial=True),  # fmt: skip
+}
+
+
+def named_config(name: str, **overrides) -> AvatarJLMConfig:
+    """A named configuration (``paper``, ``small``), optionally with fields replaced."""
+    if name not in CONFIGS:
+        raise ValueError(f"unknown AvatarJLM configuration {name!r}; known: {sorted(CONFIGS)}")
+    return replace(CONFIGS[name], **overrides)
+
+
+def from_config(name: str, **overrides) -> "AvatarJLM":
+    """A freshly initialised AvatarJLM of a named configuration."""
+    return AvatarJLM(named_config(name, **overrides))
+
+
+# ----------------------------------------------------------------------------------------- the input
+
+
+def expand_signal(x: torch.Tensor, fill: float = 0.01) -> torch.Tensor:
+    """(..., 54) -> (..., 22, 18): per joint [rot6, rotvel6, pos3, vel3], tracked joints (15, 20, 21) from the
+    input and every other joint ``fill`` (``jlm_env.signals.expand_to_full`` in torch)."""
+    lead = x.shape[:-1]
+    rot, rot_vel = x[..., 0:18].reshape(lead + (3, 6)), x[..., 18:36].reshape(lead + (3, 6))
+    pos, vel = x[..., 36:45].reshape(lead + (3, 3)), x[..., 45:54].reshape(lead + (3, 3))
+    full = x.new_full(lead + (NUM_JOINTS, 18), fill)
+    full[..., list(TRACKED), :] = torch.cat([rot, rot_vel, pos, vel], dim=-1)
+    return full
+
+
+# ------------------------------------------------------------------------------------ 6D conversions
+
+
+def released_fk_rotation(d6: torch.Tensor, eps: float = 1e-6) -> torch.Tensor:
+    """The rotation the released FK applies for a raw 6D: ``[c1, c2, c1 x c2]`` -> quaternion by
+    torchgeometry's four-case rule -> axis-angle -> SMPL Rodrigues, i.e. the matrix of the normalised
+    quaternion. (The square root is clamped where the released code would give NaN.)"""
+    R = rot6d_to_matrix_raw_torch(d6)
+    r = [[R[..., i, j] for j in range(3)] for i in range(3)]
+    t0 = 1 + r[0][0] - r[1][1] - r[2][2]
+    t1 = 1 - r[0][0] + r[1][1] - r[2][2]
+    t2 = 1 - r[0][0] - r[1][1] + r[2][2]
+    t3 = 1 + r[0][0] + r[1][1] + r[2][2]
+    q0 = torch.stack([r[2][1] - r[1][2], t0, r[1][0] + r[0][1], r[0][2] + r[2][0]], -1)
+    q1 = torch.stack([r[0][2] - r[2][0], r[1][0] + r[0][1], t1, r[2][1] + r[1][2]], -1)
+    q2 = torch.stack([r[1][0] - r[0][1], r[0][2] + r[2][0], r[2][1] + r[1][2], t2], -1)
+    q3 = torch.stack([t3, r[2][1] - r[1][2], r[0][2] - r[2][0], r[1][0] - r[0][1]], -1)
+    low_z = (r[2][2] < eps)[..., None]
+    x_gt_y = (r[0][0] > r[1][1])[..., None]
+    x_lt_neg_y = (r[0][0] < -r[1][1])[..., None]
+    q = torch.where(low_z, torch.where(x_gt_y, q0, q1), torch.where(x_lt_neg_y, q2, q3))
+    t = torch.where(low_z, torch.where(x_gt_y, t0[..., None], t1[..., None]),
+                    torch.where(x_lt_neg_y, t2[..., None], t3[..., None]))  # fmt: skip
+    q = 0.5 * q / t.clamp_min(1e-12).sqrt()
+    return quat_to_matrix_torch(F.normalize(q, dim=-1))
+
+
+def global_rotations(local: torch.Tensor) -> torch.Tensor:
+    """(..., 22, 3, 3) local -> global matrices along the kinematic tree."""
+    glob = [local[..., 0, :, :]]
+    for j in range(1, NUM_JOINTS):
+        glob.append(glob[PARENTS[j]] @ local[..., j, :, :])
+    return torch.stack(glob, dim=-3)
+
+
+# ------------------------------------------------------------------------------------------ stage 1
+
+
+class JointRegressor(nn.Module):
+    """Stage-1 regressor: static embedding -> initial pose (132). (Released name: ``joint_regressor``.)"""
+
+    def __init__(self, c: AvatarJLMConfig) -> None:
+        super().__init__()
+        self.regressor = nn.Sequential(nn.Linear(c.static_dim, c.regressor_dim), nn.LeakyReLU(0.1),
+                                       nn.Linear(c.regressor_dim, POSE_DIM))  # fmt: skip
+
+    def forward(self, static: torch.Tensor) -> torch.Tensor:
+        return self.regressor(static)
+
+
+# ------------------------------------------------------------------------------------------ stage 2
+
+
+def encoder_layer(c: AvatarJLMConfig) -> nn.TransformerEncoder:
+    """One post-norm transformer layer (wrapped as the released ``TransformerEncoder(num_layers=1)``)."""
+    layer = nn.TransformerEncoderLayer(c.token_dim, c.nhead, c.ff_dim, c.dropout, batch_first=True)
+    return nn.TransformerEncoder(layer, 1, enable_nested_tensor=False)
+
+
+def layer_forward(block: nn.TransformerEncoder, x: torch.Tensor, last_only: bool = False) -> torch.Tensor:
+    """The post-norm encoder layer of ``block`` on (N, L, D), written out with ``scaled_dot_product_attention``
+    (the same numbers as ``block(x)``, but faster on CPU for many short sequences than PyTorch's fused path).
+    ``last_only``: the output at the last position only, (N, 1, D), attending to all L positions."""
+    layer = block.layers[0]
+    attn = layer.self_attn
+    N, L, D = x.shape
+    H = attn.num_heads
+    w, b = attn.in_proj_weight, attn.in_proj_bias
+    if last_only:
+        q_in = x[:, -1:]
+        q = F.linear(q_in, w[:D], b[:D])
+        k, v = F.linear(x, w[D:], b[D:]).chunk(2, dim=-1)
+    else:
+        q_in = x
+        q, k, v = F.linear(x, w, b).chunk(3, dim=-1)
+    heads = lambda t: t.reshape(N, t.shape[1], H, D // H).transpose(1, 2)  # noqa: E731
+    a = attention(heads(q), heads(k), heads(v), attn.dropout if self_training(layer) else 0.0)
+    a = attn.out_proj(a.transpose(1, 2).reshape(N, q_in.shape[1], D))
+    h = layer.norm1(q_in + layer.dropout1(a))
+    return layer.norm2(h + layer.dropout2(layer.linear2(layer.dropout(layer.activation(layer.linear1(h))))))
+
+
+def attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, dropout: float) -> torch.Tensor:
+    """Softmax attention (N, H, L, dh). Small heads use explicit batched products, which beat PyTorch's
+    fused CPU kernel on many short sequences; wide heads use the fused kernel."""
+    if q.shape[-1] >= 32 or q.is_cuda:
+        return F.scaled_dot_product_attention(q, k, v, dropout_p=dropout)
+    w = torch.softmax((q * q.shape[-1] ** -0.5) @ k.transpose(-1, -2), dim=-1)
+    return F.dropout(w, dropout, training=dropout > 0) @ v
+
+
+def self_training(module: nn.Module) -> bool:
+    return module.training and torch.is_grad_enabled()
+
+
+class AlternatingEncoder(nn.Module):
+    """``num_blocks`` x [spatial layer over the 45 tokens of a frame, temporal layer over the frames of a
+    token]; the input token (last) is reset to its embedded value after every layer. Since the temporal
+    layer's output for the input token is discarded by that reset, only the 44 joint tokens go through it.
+    (Released name: ``motion_net.transformer`` with ``STB`` / ``TTB``.)"""
+
+    def __init__(self, c: AvatarJLMConfig) -> None:
+        super().__init__()
+        self.STB = nn.ModuleList(encoder_layer(c) for _ in range(c.num_blocks))
+        self.TTB = nn.ModuleList(encoder_layer(c) for _ in range(c.num_blocks))
+
+    def spatial(self, i: int, x: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
+        """(B, W, 45, D) -> same, spatial layer i, then the input-token reset to ``ref`` (B, W, D)."""
+        B, W, N, D = x.shape
+        y = layer_forward(self.STB[i], x.reshape(B * W, N, D)).reshape(B, W, N, D)
+        return torch.cat([y[:, :, :-1], ref[:, :, None]], dim=2)
+
+    def temporal(self, i: int, x: torch.Tensor, ref: torch.Tensor, last_only: bool = False) -> torch.Tensor:
+        """(B, W, 45, D) -> (B, W, 45, D), or (B, 1, 45, D) for the last frame only."""
+        B, W, N, D = x.shape
+        seq = x[:, :, :-1].permute(0, 2, 1, 3).reshape(B * (N - 1), W, D)
+        y = layer_forward(self.TTB[i], seq, last_only)
+        y = y.reshape(B, N - 1, -1, D).permute(0, 2, 1, 3)
+        return torch.cat([y, ref[:, -y.shape[1] :, None]], dim=2)
+
+
+class MotionNet(nn.Module):
+    """Token embeddings, the alternating encoder and the per-frame pose head. (Released: ``motion_net``.)"""
+
+    def __init__(self, c: AvatarJLMConfig) -> None:
+        super().__init__()
+        self.temp_embed = nn.Parameter(torch.zeros(1, c.max_frames, 1, c.token_dim))
+        self.joint_position_embed = nn.Parameter(torch.zeros(1, 1, NUM_TOKENS, c.token_dim))
+        nn.init.trunc_normal_(self.temp_embed, std=0.02, a=-2.0, b=2.0)
+        nn.init.trunc_normal_(self.joint_position_embed, std=0.02, a=-2.0, b=2.0)
+        self.transformer = AlternatingEncoder(c)
+        self.param_regressor = nn.Sequential(nn.Linear(NUM_TOKENS * c.token_dim, c.head_dim),
+                                             nn.GroupNorm(c.groups, c.head_dim), nn.LeakyReLU(0.1),
+                                             nn.Linear(c.head_dim, POSE_DIM))  # fmt: skip
+
+
+# ---------------------------------------------------------------------------------------- the model
+
+
+class AvatarJLM(nn.Module):
+    """(B, W, 54) sparse signals -> poses of every frame of the window (``output_frames = "all"``)."""
+
+    output_frames = "all"
+    config_class = AvatarJLMConfig
+    tracker_name = "jlm"
+
+    def __init__(self, config: AvatarJLMConfig) -> None:
+        super().__init__()
+        if config.rot6d not in ("raw", "gram_schmidt"):
+            raise ValueError(f"AvatarJLMConfig.rot6d must be 'raw' or 'gram_schmidt', got {config.rot6d!r}")
+        self.config = c = config
+        # stage 1 (per frame)
+        self.linear_embedding_static = nn.Linear(c.input_dim, c.static_dim)
+        self.joint_regressor = JointRegressor(c)
+        # tokens (per frame)
+        self.position_embedding = nn.Linear(3, c.token_dim)
+        self.rotation_embedding = nn.Linear(6, c.token_dim)
+        self.input_token_embedding = nn.Linear(c.static_dim, c.token_dim)
+        # stage 2 (per window) and the head
+        self.motion_net = MotionNet(c)
+        offsets = torch.tensor(Skeleton.smpl(c.body).offsets, dtype=torch.float32)
+        self.register_buffer("offsets", offsets, persistent=False)  # not in the released state dict
+
+    # ---- stage 1 and tokens: one frame at a time
+
+    def stage1(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
+        """(B, T, 54) -> static embedding (B, T, E), initial pose (B, T, 132), head-relative joint positions
+        (B, T, 22, 3) and global 6D rotations (B, T, 22, 6), tracked joints replaced by the input's."""
+        c = self.config
+        B, T, _ = x.shape
+        static = self.linear_embedding_static(expand_signal(x, c.fill).reshape(B, T, -1))
+        pose = self.joint_regressor(static)
+        d6 = pose.reshape(B, T, NUM_JOINTS, 6)
+        if c.rot6d == "raw":  # as released: FK through axis-angle, global rotations from raw matrices
+            positions, _ = forward_kinematics_torch(released_fk_rotation(d6), None, self.offsets)
+            glob = global_rotations(rot6d_to_matrix_raw_torch(d6))
+        else:
+            positions, glob = forward_kinematics_torch(rot6d_to_matrix_torch(d6), None, self.offsets)
+        positions = positions - positions[:, :, HEAD : HEAD + 1]
+        rotations = matrix_to_rot6d_torch(glob)
+        if c.replace_tracked:
+            tracked_pos = x[..., 36:45].reshape(B, T, 3, 3)
+            positions = positions.clone()
+            rotations = rotations.clone()
+            positions[:, :, list(TRACKED)] = (tracked_pos - tracked_pos[:, :, :1]).to(positions.dtype)
+            rotations[:, :, list(TRACKED)] = x[..., 0:18].reshape(B, T, 3, 6).to(rotations.dtype)
+        return {"static": static, "pose": pose, "positions": positions, "rotations": rotations}
+
+    def frame_tokens(self, x: torch.Tensor, token_mask: torch.Tensor | None = None
+                     ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:  # fmt: skip
+        """Everything that depends on one frame only: (B, T, 54) -> tokens (B, T, 45, D) with the spatial
+        embedding added (and, for ``temporal_after_first_spatial``, the first spatial layer applied), and
+        the stage-1 outputs.
+
+        ``token_mask``: masked training, bool (B, T, 44) over the position and rotation tokens or (B, T, 22)
+        over joints (both tokens of a joint); masked tokens are set to ``fill`` before the embeddings."""
+        s1 = self.stage1(x)
+        tokens = torch.cat([self.position_embedding(s1["positions"]), self.rotation_embedding(s1["rotations"]),
+                            self.input_token_embedding(s1["static"].detach())[:, :, None]], dim=2)  # fmt: skip
+        if token_mask is not None:
+            mask = torch.cat([token_mask, token_mask], -1) if token_mask.shape[-1] == NUM_JOINTS else token_mask
+            if mask.shape != tokens.shape[:2] + (NUM_TOKENS - 1,):
+                raise ValueError(f"token_mask: expected (B, T, 22) or (B, T, 44), got {tuple(token_mask.shape)}")
+            mask = torch.cat([mask, mask.new_zeros(mask.shape[:2] + (1,))], -1)[..., None]
+            tokens = torch.where(mask, torch.full_like(tokens, self.config.fill), tokens)
+        tokens = tokens + self.motion_net.joint_position_embed
+        if self.config.temporal_after_first_spatial:
+            tokens = self.motion_net.transformer.spatial(0, tokens, tokens[:, :, -1].detach())
+        return tokens, s1
+
+    # ---- stage 2: one window at a time
+
+    def encode(self, tokens: torch.Tensor, last_only: bool = False) -> torch.Tensor:
+        """(B, W, 45, D) frame tokens of a window -> (B, W, 45, D) features, or (B, 1, 45, D) of the last
+        frame (the streaming case: the last temporal layer is then evaluated for the last frame only)."""
+        c, enc = self.config, self.motion_net.transformer
+        W = tokens.shape[1]
+        if W > c.max_frames:
+            raise ValueError(f"AvatarJLM: window of {W} frames exceeds the temporal embedding ({c.max_frames})")
+        x = tokens + self.motion_net.temp_embed[:, :W]
+        ref = x[:, :, -1].detach()  # the input token's embedded value (reset after every layer)
+        for i in range(c.num_blocks):
+            if i > 0 or not c.temporal_after_first_spatial:
+                x = enc.spatial(i, x, ref)
+            x = enc.temporal(i, x, ref, last_only=last_only and i == c.num_blocks - 1)
+        return x
+
+    def regress(self, features: torch.Tensor) -> torch.Tensor:
+        """(..., 45, D) -> (..., 132) pose of each frame."""
+        lead = features.shape[:-2]
+        return self.motion_net.param_regressor(features.reshape(-1, features.shape[-2] * features.shape[-1])
+                                               ).reshape(lead + (POSE_DIM,))  # fmt: skip
+
+    def forward(self, x: torch.Tensor, token_mask: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+        if x.dim() != 3 or x.shape[-1] != SIGNAL_DIM:
+            raise ValueError(f"AvatarJLM: expected input (B, W, {SIGNAL_DIM}), got {tuple(x.shape)}")
+        tokens, s1 = self.frame_tokens(x, token_mask)
+        pose = self.regress(self.encode(tokens))
+        return {"pose": pose, "stage1_pose": s1["pose"], "stage1_positions": s1["positions"]}
