@@ -71,7 +71,7 @@ class SkeletonRenderer:
         data = mujoco.MjData(model)
         mujoco.mj_forward(model, data)
         ctx = _gl_context(self.width, self.height)
-        con = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_150)
+        con = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_100)
         mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, con)
         self._state = {"model": model, "data": data, "ctx": ctx, "con": con,
                        "scene": mujoco.MjvScene(model, maxgeom=400), "opt": mujoco.MjvOption(),
@@ -120,7 +120,7 @@ class SkeletonRenderer:
         viewport = mujoco.MjrRect(0, 0, self.width, self.height)
         mujoco.mjr_render(viewport, scene, s["con"])
         if label:
-            mujoco.mjr_overlay(mujoco.mjtFont.mjFONT_BIG, mujoco.mjtGridPos.mjGRID_TOPLEFT, viewport, label, "",
+            mujoco.mjr_overlay(mujoco.mjtFont.mjFONT_NORMAL, mujoco.mjtGridPos.mjGRID_TOPLEFT, viewport, label, "",
                                s["con"])  # fmt: skip
         rgb = np.empty((self.height, self.width, 3), dtype=np.uint8)
         mujoco.mjr_readPixels(rgb, None, viewport, s["con"])

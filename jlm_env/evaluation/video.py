@@ -47,9 +47,9 @@ def comparison_frames(gt: np.ndarray, pred: np.ndarray, floor: float, fps: float
     pelvis[:, 2] = 0.9
     with SkeletonRenderer(width=size, height=size) as r:
         for t in range(window.start, window.stop, stride):
-            left = r.panel([(gt[t], GT_COLOR)], pelvis[t], label=f"ground truth  {title}")
+            left = r.panel([(gt[t], GT_COLOR)], pelvis[t], label=f"ground truth {title}")
             right = r.panel([(gt[t], GHOST_COLOR), (pred[t], error_colors(err[t]))], pelvis[t],
-                            label=f"{pred_name}  {err[t].mean():.1f} cm")  # fmt: skip
+                            label=f"{pred_name}: {err[t].mean():.1f} cm")  # fmt: skip
             yield np.concatenate([left, right], axis=1)
 
 

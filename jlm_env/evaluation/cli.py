@@ -1,0 +1,291 @@
+"""``jlm-env evaluate``, ``jlm-env render`` and ``jlm-env demo``.
+
+:func:`run_evaluation` is the whole job behind ``evaluate`` and ``demo`` (the benchmark calls it too):
+load the split, build the trackers, score every clip (resumable), aggregate, plot, render the worst clips
+and write the report.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as _dt
+import subprocess
+import sys
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+from jlm_env.motion import MotionClip
+
+BUILTIN_TRACKERS: tuple[str, ...] = ("tpose", "avatarposer", "agrol-mlp", "jlm")
+
+
+@dataclass
+class EvaluationRequest:
+    """What to evaluate and where to write it (the ``evaluate`` options)."""
+
+    trackers: Sequence[str]
+    out: Path
+    protocol: str = "cmu-sample"
+    split: str = "test"
+    mode: str = "batched"
+    weights: dict[str, str] = field(default_factory=dict)
+    clips: Sequence[str] | None = None
+    max_frames: int | None = None
+    physics: bool = True
+    joint_sets: str = "jlm"
+    videos: int = 3
+    skip_missing_weights: bool = False  # demo: warn and go on without a learned tracker that has no weights
+    data_dir: str | None = None
+    device: str = "cpu"
+    progress: bool = True
+
+
+@dataclass
+class EvaluationOutcome:
+    doc: dict[str, Any]
+    root: Path
+    report: Path
+    skipped: dict[str, str]  # tracker -> why it was left out
+    seconds: float
+
+
+def git_commit() -> str:
+    try:
+        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, timeout=10,
+                             cwd=Path(__file__).resolve().parent)  # fmt: skip
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return out.stdout.strip() or "unknown"
+
+
+def select_clips(clips: Sequence[MotionClip], ids: Sequence[str] | None, max_frames: int | None) -> list[MotionClip]:
+    """The clips named in ``ids`` (all if None), each cut to its first ``max_frames`` frames."""
+    chosen = list(clips)
+    if ids:
+        by_id = {c.clip_id: c for c in clips}
+        unknown = [i for i in ids if i not in by_id]
+        if unknown:
+            raise ValueError(f"clip(s) {unknown} are not in this split; it has {sorted(by_id)}")
+        chosen = [by_id[i] for i in ids]
+    if max_frames is not None:
+        if max_frames < 5:
+            raise ValueError(f"--max-frames must be at least 5 (jitter needs 4 scored frames), got {max_frames}")
+        chosen = [c[:max_frames] for c in chosen]
+    return chosen
+
+
+def build_trackers(specs: Sequence[str], weights: dict[str, str], device: str,
+                   skip_missing: bool) -> tuple[dict[str, Any], dict[str, str]]:  # fmt: skip
+    """spec -> tracker, and spec -> reason for the ones skipped (missing weights, only if ``skip_missing``)."""
+    from policies.registry import make_tracker
+
+    unknown = set(weights) - set(specs)
+    if unknown:
+        raise ValueError(f"--weights names tracker(s) {sorted(unknown)} that are not evaluated ({list(specs)})")
+    trackers, skipped = {}, {}
+    for spec in dict.fromkeys(specs):
+        try:
+            trackers[spec] = make_tracker(spec, weights=weights.get(spec), device=device)
+        except FileNotFoundError as err:
+            if not skip_missing:
+                raise
+            skipped[spec] = str(err)
+            warnings.warn(f"skipping tracker {spec!r}: {err}", stacklevel=2)
+    return trackers, skipped
+
+
+def render_worst(root: Path, trackers: dict[str, Any], clips: Sequence[MotionClip], doc: dict[str, Any],
+                 evaluations: dict[str, list[Any]], k: int, progress: bool) -> list[Any]:  # fmt: skip
+    """MP4 + GIF of the ``k`` clips where the best tracker (by MPJPE) does worst; existing files are kept."""
+    from tqdm.auto import tqdm
+
+    from jlm_env.evaluation import harness, video
+    from jlm_env.evaluation.report import ClipVideo
+    from jlm_env.evaluation.results import best_tracker, safe_name
+
+    best = best_tracker(doc)
+    if k <= 0 or best is None:
+        return []
+    worst = sorted(evaluations[best], key=lambda ev: -ev.metrics["MPJPE"])[:k]
+    by_id = {c.clip_id: c for c in clips}
+    out = []
+    for ev in tqdm(worst, desc="videos", unit="clip", disable=not progress):
+        clip = by_id[ev.clip_id]
+        stem = f"videos/{safe_name(ev.clip_id)}_{safe_name(best)}"
+        mp4, gif = root / f"{stem}.mp4", root / f"{stem}.gif"
+        if not (mp4.exists() and gif.exists()):
+            motion, _ = harness.tracker_motion(trackers[best], clip, "batched")
+            video.render_comparison(harness.target_frames(clip).joint_positions, motion.joint_positions,
+                                    harness.floor_of(clip), clip.fps, mp4, gif, title=clip.clip_id,
+                                    pred_name=best)  # fmt: skip
+        out.append(ClipVideo(ev.clip_id, best, f"{stem}.mp4", f"{stem}.gif", ev.metrics["MPJPE"]))
+    return out
+
+
+def run_evaluation(req: EvaluationRequest) -> EvaluationOutcome:
+    """The ``evaluate`` job: see the module docstring."""
+    import time
+
+    from jlm_env.data.dataset import load_split
+    from jlm_env.evaluation import harness
+    from jlm_env.evaluation.report import write_report
+    from jlm_env.evaluation.results import RunFolder, metrics_document
+
+    if req.mode not in harness.MODES:
+        raise ValueError(f"--mode must be one of {harness.MODES}, got {req.mode!r}")
+    t0 = time.perf_counter()
+    root = Path(req.out)
+    run = RunFolder(root)
+    run.check_config({"protocol": req.protocol, "split": req.split, "mode": req.mode, "physics": req.physics,
+                      "joint_sets": req.joint_sets, "max_frames": req.max_frames, "trackers": list(req.trackers),
+                      "clips": list(req.clips) if req.clips else None})  # fmt: skip
+    trackers, skipped = build_trackers(req.trackers, req.weights, req.device, req.skip_missing_weights)
+    if not trackers:
+        raise ValueError(f"no tracker to evaluate ({'; '.join(skipped.values())})")
+    clips = select_clips(load_split(req.protocol, req.split, data_dir=req.data_dir, progress=req.progress),
+                         req.clips, req.max_frames)  # fmt: skip
+    physics = harness.PhysicsJudge() if req.physics else None
+    evaluations = harness.evaluate_clips(run, trackers, clips, mode=req.mode, physics=physics,
+                                         joint_sets=req.joint_sets, progress=req.progress)  # fmt: skip
+    notes = [f"Tracker {name} was skipped: {why}" for name, why in skipped.items()]
+    if not req.physics:
+        notes.append("Physics replay was off (--no-physics): no physical metrics.")
+    if req.max_frames:
+        notes.append(f"Each clip was cut to its first {req.max_frames} frames (--max-frames).")
+    notes.append(f"Upper/lower joint sets: {req.joint_sets}.")
+    doc = metrics_document(
+        evaluations, protocol=req.protocol, split=req.split, mode=req.mode,
+        created=_dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"), git_commit=git_commit(),
+        extra={"notes": notes, "skipped": skipped, "frames": sum(len(c) - 1 for c in clips),
+               "timings_s": {n: {k: sum(ev.timings.get(k, 0.0) for ev in evs) for k in ("inference", "physics")}
+                             for n, evs in evaluations.items()}},
+    )  # fmt: skip
+    run.write_aggregates(doc, evaluations)
+    videos = render_worst(root, trackers, clips, doc, evaluations, req.videos, req.progress)
+    fps = clips[0].fps if clips else 60.0
+    report = write_report(root, doc, evaluations, videos, fps)
+    return EvaluationOutcome(doc, root, report, skipped, time.perf_counter() - t0)
+
+
+# ------------------------------------------------------------------------------------------ parsers
+
+
+def _weights(items: Sequence[str]) -> dict[str, str]:
+    out = {}
+    for item in items:
+        name, sep, path = item.partition("=")
+        if not sep or not name or not path:
+            raise argparse.ArgumentTypeError(f"--weights takes NAME=PATH, got {item!r}")
+        out[name] = path
+    return out
+
+
+def _print_outcome(out: EvaluationOutcome) -> None:
+    print((out.root / "summary.md").read_text())
+    print(f"report: {out.report.resolve()}")
+    print(f"({out.seconds:.0f} s)")
+
+
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    req = EvaluationRequest(
+        trackers=args.tracker, out=Path(args.out or f"results/{args.protocol}-{args.split}-{args.mode}"),
+        protocol=args.protocol, split=args.split, mode=args.mode, weights=_weights(args.weights),
+        clips=args.clips, max_frames=args.max_frames, physics=not args.no_physics, joint_sets=args.joint_sets,
+        videos=args.videos, data_dir=args.data_dir, device=args.device, progress=not args.quiet,
+    )  # fmt: skip
+    _print_outcome(run_evaluation(req))
+    return 0
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    req = EvaluationRequest(trackers=BUILTIN_TRACKERS, out=Path(args.out), videos=args.videos,
+                            skip_missing_weights=True, data_dir=args.data_dir, progress=not args.quiet)  # fmt: skip
+    _print_outcome(run_evaluation(req))
+    return 0
+
+
+def _find_clip(protocol: str, clip_id: str, data_dir: str | None, progress: bool) -> MotionClip:
+    from jlm_env.data.dataset import load_split
+
+    for split in ("test", "train"):
+        for clip in load_split(protocol, split, data_dir=data_dir, progress=progress):
+            if clip.clip_id == clip_id:
+                return clip
+    raise ValueError(f"clip {clip_id!r} is in neither split of protocol {protocol!r}")
+
+
+def _cmd_render(args: argparse.Namespace) -> int:
+    from jlm_env.evaluation import harness, video
+    from jlm_env.evaluation.results import safe_name
+    from policies.registry import make_tracker
+
+    clip = _find_clip(args.protocol, args.clip, args.data_dir, not args.quiet)
+    if args.max_frames:
+        clip = clip[: args.max_frames]
+    tracker = make_tracker(args.tracker, weights=args.weights, device=args.device)
+    motion, _ = harness.tracker_motion(tracker, clip, "batched")
+    mp4 = Path(args.out or f"results/render/{safe_name(args.clip)}_{safe_name(args.tracker)}.mp4")
+    gif = mp4.with_suffix(".gif") if args.gif else None
+    gt = harness.target_frames(clip).joint_positions
+    paths = video.render_comparison(gt, motion.joint_positions, harness.floor_of(clip), clip.fps, mp4, gif,
+                                    max_seconds=args.seconds, title=clip.clip_id, pred_name=args.tracker)  # fmt: skip
+    for p in paths:
+        print(p.resolve())
+    return 0
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--data-dir", default=None, help="motion data folder (default: $JLM_ENV_DATA or ../shared/data)")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+
+
+def register(subparsers: Any) -> None:
+    """Add ``evaluate``, ``render`` and ``demo`` to the ``jlm-env`` command."""
+    p = subparsers.add_parser("evaluate", help="score trackers on a protocol split (kinematic + physics metrics)",
+                              description="Run every tracker on every clip of a split, write metrics.json, "
+                              "per_clip.csv, summary.md and report.html. Finished clips are not redone.")  # fmt: skip
+    p.add_argument("--tracker", action="append", required=True,
+                   help="tracker spec (tpose, avatarposer, agrol-mlp, jlm, plugin name, module:Class); repeat")
+    p.add_argument("--protocol", default="cmu-sample")
+    p.add_argument("--split", default="test")
+    p.add_argument("--mode", choices=("batched", "streaming"), default="batched",
+                   help="batched: tracker.predict per clip; streaming: tracker.act per frame through the env")
+    p.add_argument("--out", default=None, help="run folder (default results/PROTOCOL-SPLIT-MODE)")
+    p.add_argument("--weights", action="append", default=[], metavar="NAME=PATH", help="weights of a tracker")
+    p.add_argument("--clips", nargs="+", default=None, metavar="ID", help="only these clips")
+    p.add_argument("--max-frames", type=int, default=None, help="cut each clip to its first N frames")
+    p.add_argument("--no-physics", action="store_true", help="skip the MuJoCo replay (kinematic metrics only)")
+    p.add_argument("--joint-sets", choices=("jlm", "agrol"), default="jlm", help="upper/lower body joint sets")
+    p.add_argument("--videos", type=int, default=3, metavar="K", help="render the K worst clips (0: none)")
+    p.add_argument("--device", default="cpu")
+    _common(p)
+    p.set_defaults(func=_cmd_evaluate)
+
+    p = subparsers.add_parser("render", help="MP4 (and GIF) of a clip: ground truth beside a tracker's prediction")
+    p.add_argument("clip", help="clip id, e.g. 09_10")
+    p.add_argument("--tracker", default="tpose")
+    p.add_argument("--weights", default=None)
+    p.add_argument("--protocol", default="cmu-sample")
+    p.add_argument("--out", default=None, help="FILE.mp4 (default results/render/CLIP_TRACKER.mp4)")
+    p.add_argument("--gif", action="store_true", help="also write FILE.gif")
+    p.add_argument("--seconds", type=float, default=10.0, help="length: the worst N seconds of the clip")
+    p.add_argument("--max-frames", type=int, default=None)
+    p.add_argument("--device", default="cpu")
+    _common(p)
+    p.set_defaults(func=_cmd_render)
+
+    p = subparsers.add_parser("demo", help="the built-in trackers on cmu-sample test -> results/demo/report.html",
+                              description="Evaluate tpose, avatarposer, agrol-mlp and jlm (a learned tracker whose "
+                              "weights are missing is skipped with a warning) on the cmu-sample test split.")  # fmt: skip
+    p.add_argument("--out", default="results/demo")
+    p.add_argument("--videos", type=int, default=3, metavar="K")
+    _common(p)
+    p.set_defaults(func=_cmd_demo)
+
+
+if __name__ == "__main__":
+    from jlm_env.cli import main
+
+    sys.exit(main(["evaluate", *sys.argv[1:]]))
