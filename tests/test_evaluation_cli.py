@@ -1,0 +1,64 @@
+"""The evaluate / render / demo commands on the real CMU data (one short clip) and their option parsing."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from jlm_env.cli import build_parser, main
+from jlm_env.evaluation import cli as ecli
+from jlm_env.evaluation.results import RunConfigMismatch
+
+
+def test_commands_registered():
+    parser = build_parser()
+    args = parser.parse_args(["evaluate", "--tracker", "tpose", "--tracker", "jlm", "--weights", "jlm=a.pt",
+                              "--mode", "streaming", "--no-physics", "--clips", "01_05", "02_05"])
+    assert args.tracker == ["tpose", "jlm"] and args.mode == "streaming" and args.no_physics
+    assert args.func is ecli._cmd_evaluate and args.clips == ["01_05", "02_05"]
+    assert parser.parse_args(["demo"]).func is ecli._cmd_demo
+    assert parser.parse_args(["render", "09_10", "--gif"]).gif
+    with pytest.raises(SystemExit):
+        parser.parse_args(["evaluate", "--tracker", "tpose", "--mode", "offline"])
+
+
+def test_weights_option():
+    assert ecli._weights(["jlm=w/j.pt", "avatarposer=a=b.pt"]) == {"jlm": "w/j.pt", "avatarposer": "a=b.pt"}
+    with pytest.raises(Exception, match="NAME=PATH"):
+        ecli._weights(["jlm"])
+
+
+def test_missing_weights_fail_unless_skipped(tmp_path):
+    with pytest.raises(FileNotFoundError):
+        ecli.build_trackers(["avatarposer"], {"avatarposer": str(tmp_path / "none.pt")}, "cpu", skip_missing=False)
+    with pytest.warns(UserWarning, match="skipping tracker 'avatarposer'"):
+        trackers, skipped = ecli.build_trackers(["tpose", "avatarposer"], {"avatarposer": str(tmp_path / "none.pt")},
+                                                "cpu", skip_missing=True)
+    assert list(trackers) == ["tpose"] and "avatarposer" in skipped
+
+
+def test_select_clips(synthetic_clip):
+    other = synthetic_clip.with_(clip_id="b")
+    assert [len(c) for c in ecli.select_clips([synthetic_clip, other], ["b"], 30)] == [30]
+    with pytest.raises(ValueError, match="not in this split"):
+        ecli.select_clips([synthetic_clip], ["zz"], None)
+
+
+def test_evaluate_command_end_to_end(shared_data, tmp_path, capsys):
+    out = tmp_path / "run"
+    argv = ["evaluate", "--tracker", "tpose", "--clips", "01_05", "--max-frames", "90", "--videos", "1",
+            "--out", str(out), "--quiet"]
+    assert main(argv) == 0
+    printed = capsys.readouterr().out
+    assert "| tpose |" in printed and "| ground truth |" in printed and "report.html" in printed
+    doc = json.loads((out / "metrics.json").read_text())
+    assert doc["protocol"] == "cmu-sample" and doc["mode"] == "batched" and doc["frames"] == 89
+    row, gt = doc["trackers"]["tpose"], doc["ground_truth"]
+    assert row["MPJPE"] > 5 and gt["MPJPE"] == 0 and gt["Jitter"] > 0
+    assert {"Penetration", "ContactF1", "Residual%BW"} <= set(row) and doc["units"]["Penetration"] == "cm"
+    assert (out / "clips" / "tpose" / "01_05.json").exists() and (out / "per_clip.csv").exists()
+    assert (out / "videos" / "01_05_tpose.mp4").stat().st_size > 0 and (out / "report.html").exists()
+    # Resuming with another mode in the same folder is refused rather than mixing numbers.
+    with pytest.raises(RunConfigMismatch):
+        main(argv[:-1] + ["--quiet", "--mode", "streaming"])
