@@ -1,0 +1,272 @@
+"""AvatarJLM: the released layout, the released computation, streaming == batched, training step."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+import roma
+import torch
+
+from jlm_env.rotations import axis_angle_to_matrix, rot6d_to_matrix_raw_torch
+from jlm_env.signals import expand_to_full, sparse_signal
+from jlm_env.skeleton import HEAD, TRACKED, forward_kinematics_torch
+from policies.base import ModelTracker
+from policies.jlm import AvatarJLM, expand_signal, from_config, named_config, released_fk_rotation
+from policies.registry import make_tracker
+from policies.streaming import JLMTracker
+from tests.conftest import make_synthetic_clip
+
+torch.set_num_threads(1)
+
+TSV = Path("/work/shared/reference/official/avatarjlm_state_dict.tsv")
+
+
+def official_layout() -> dict[str, tuple[int, ...]]:
+    """Parameter names and shapes of the released checkpoints, read in place."""
+    if not TSV.is_file():
+        pytest.skip(f"{TSV} not present")
+    rows = [line.split("\t") for line in TSV.read_text().splitlines() if line.strip()]
+    return {name: tuple(int(n) for n in re.findall(r"\d+", shape)) for name, shape in rows}
+
+
+def signals(num_frames: int, seed: int = 0) -> np.ndarray:
+    clip = make_synthetic_clip(num_frames + 1, seed=seed)
+    return sparse_signal(clip.global_rotations, clip.joint_positions)
+
+
+@pytest.fixture(scope="module")
+def paper() -> AvatarJLM:
+    torch.manual_seed(0)
+    return from_config("paper").eval()
+
+
+def tiny(**overrides) -> AvatarJLM:
+    """The paper's structure (raw 6D, both embeddings before the first layer) at a test size."""
+    torch.manual_seed(1)
+    kw = dict(static_dim=32, regressor_dim=32, token_dim=16, nhead=2, ff_dim=32, num_blocks=2, head_dim=16)
+    return AvatarJLM(named_config("paper", **{**kw, **overrides})).eval()
+
+
+# ------------------------------------------------------------------ the released computation, restated
+
+
+def tgm_quaternion(R: torch.Tensor, eps: float = 1e-6) -> torch.Tensor:
+    """torchgeometry's rotation_matrix_to_quaternion, restated literally (transpose, masks as floats)."""
+    rt = R.transpose(1, 2)
+    d2 = (rt[:, 2, 2] < eps).float()
+    d0_d1 = (rt[:, 0, 0] > rt[:, 1, 1]).float()
+    d0_nd1 = (rt[:, 0, 0] < -rt[:, 1, 1]).float()
+    t0 = 1 + rt[:, 0, 0] - rt[:, 1, 1] - rt[:, 2, 2]
+    q0 = torch.stack([rt[:, 1, 2] - rt[:, 2, 1], t0, rt[:, 0, 1] + rt[:, 1, 0], rt[:, 2, 0] + rt[:, 0, 2]], -1)
+    t1 = 1 - rt[:, 0, 0] + rt[:, 1, 1] - rt[:, 2, 2]
+    q1 = torch.stack([rt[:, 2, 0] - rt[:, 0, 2], rt[:, 0, 1] + rt[:, 1, 0], t1, rt[:, 1, 2] + rt[:, 2, 1]], -1)
+    t2 = 1 - rt[:, 0, 0] - rt[:, 1, 1] + rt[:, 2, 2]
+    q2 = torch.stack([rt[:, 0, 1] - rt[:, 1, 0], rt[:, 2, 0] + rt[:, 0, 2], rt[:, 1, 2] + rt[:, 2, 1], t2], -1)
+    t3 = 1 + rt[:, 0, 0] + rt[:, 1, 1] + rt[:, 2, 2]
+    q3 = torch.stack([t3, rt[:, 1, 2] - rt[:, 2, 1], rt[:, 2, 0] - rt[:, 0, 2], rt[:, 0, 1] - rt[:, 1, 0]], -1)
+    c0, c1 = (d2 * d0_d1)[:, None], (d2 * (1 - d0_d1))[:, None]
+    c2, c3 = ((1 - d2) * d0_nd1)[:, None], ((1 - d2) * (1 - d0_nd1))[:, None]
+    q = q0 * c0 + q1 * c1 + q2 * c2 + q3 * c3
+    t = t0[:, None] * c0 + t1[:, None] * c1 + t2[:, None] * c2 + t3[:, None] * c3
+    return q / torch.sqrt(t) * 0.5
+
+
+def released_fk_matrix(d6: torch.Tensor) -> torch.Tensor:
+    """6D -> raw matrix -> tgm quaternion -> axis-angle -> Rodrigues (the SMPL body model's path)."""
+    shape = d6.shape[:-1]
+    q = tgm_quaternion(rot6d_to_matrix_raw_torch(d6.reshape(-1, 6)))
+    aa = roma.unitquat_to_rotvec(torch.cat([q[:, 1:], q[:, :1]], -1) / q.norm(dim=-1, keepdim=True))
+    return roma.rotvec_to_rotmat(aa).reshape(shape + (3, 3))
+
+
+def released_forward(model: AvatarJLM, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The released AvatarJLM forward pass restated step by step with stock PyTorch layers on all 45 tokens,
+    in-place resets and a Python loop for the global rotations. Returns (pose, stage-1 pose, stage-1
+    head-relative positions)."""
+    c = model.config
+    B, T, _ = x.shape
+    inp = torch.from_numpy(expand_to_full(x.numpy(), c.fill)).reshape(B, T, 22, 18)
+    gt_rot = inp[:, :, list(TRACKED), 0:6]
+    gt_pos = inp[:, :, list(TRACKED), 12:15]
+    rel_gt = gt_pos - gt_pos[:, :, :1]
+    static = model.linear_embedding_static(inp.reshape(B, T, -1))
+    p1 = model.joint_regressor.regressor(static)
+    d6 = p1.reshape(B, T, 22, 6)
+    fk_rot = released_fk_matrix(d6) if c.rot6d == "raw" else None
+    pos, _ = forward_kinematics_torch(fk_rot, None, model.offsets)
+    rel = (pos - pos[:, :, HEAD : HEAD + 1]).clone()
+    loc = rot6d_to_matrix_raw_torch(d6).reshape(B * T, 22, 3, 3)
+    glob = loc.clone()
+    for j, parent in enumerate((-1, 0, 0, 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 9, 9, 12, 13, 14, 16, 17, 18, 19)):
+        if parent >= 0:
+            glob[:, j] = glob[:, parent] @ glob[:, j]
+    rot = torch.cat([glob[..., :, 0], glob[..., :, 1]], -1).reshape(B, T, 22, 6)
+    rel[:, :, list(TRACKED)] = rel_gt
+    rot[:, :, list(TRACKED)] = gt_rot
+    tokens = torch.cat([model.position_embedding(rel), model.rotation_embedding(rot),
+                        model.input_token_embedding(static)[:, :, None]], dim=2)  # fmt: skip
+    net = model.motion_net
+    feat = tokens + net.joint_position_embed + net.temp_embed[:, :T]
+    input_token = feat[:, :, -1].clone()
+    for i in range(c.num_blocks):
+        feat = net.transformer.STB[i](feat.reshape(B * T, 45, -1)).reshape(B, T, 45, -1)
+        feat[:, :, -1] = input_token
+        feat = net.transformer.TTB[i](feat.permute(0, 2, 1, 3).reshape(B * 45, T, -1))
+        feat = feat.reshape(B, 45, T, -1).permute(0, 2, 1, 3).clone()
+        feat[:, :, -1] = input_token
+    pose = net.param_regressor(feat.reshape(B * T, -1)).reshape(B, T, -1)
+    return pose, p1, rel
+
+
+# --------------------------------------------------------------------------------------------- tests
+
+
+def test_paper_parameter_count(paper: AvatarJLM) -> None:
+    n = sum(p.numel() for p in paper.parameters())
+    assert 63.7e6 < n < 63.9e6, n
+
+
+def test_paper_state_dict_is_the_official_layout(paper: AvatarJLM, tmp_path: Path) -> None:
+    layout = official_layout()
+    ours = {k: tuple(v.shape) for k, v in paper.state_dict().items()}
+    assert ours == layout
+    # A random state dict in the official layout loads strictly, directly and as a released checkpoint.
+    gen = torch.Generator().manual_seed(3)
+    sd = {k: torch.randn(shape, generator=gen) * 0.02 for k, shape in layout.items()}
+    model = AvatarJLM(named_config("paper"))
+    model.load_state_dict(sd, strict=True)
+    path = tmp_path / "released.pth"
+    torch.save({"params": sd}, path)
+    tracker = make_tracker("jlm:paper", weights=str(path))
+    assert isinstance(tracker, JLMTracker) and tracker.name == "jlm:paper" and tracker.window == 41
+    loaded = tracker.model.state_dict()
+    for k in ("motion_net.param_regressor.0.weight", "linear_embedding_static.bias", "motion_net.temp_embed"):
+        assert torch.equal(loaded[k], sd[k])
+    # One key missing: a clear error naming it.
+    del sd["motion_net.temp_embed"]
+    torch.save({"params": sd}, path)
+    with pytest.raises(ValueError, match="missing.*temp_embed"):
+        make_tracker("jlm:paper", weights=str(path))
+
+
+def test_paper_forward_reproduces_the_released_computation(paper: AvatarJLM) -> None:
+    x = torch.from_numpy(signals(4))[None]
+    with torch.no_grad():
+        out = paper(x)
+        pose, p1, rel = released_forward(paper, x)
+    assert torch.allclose(out["stage1_pose"], p1, atol=1e-5)
+    assert torch.allclose(out["stage1_positions"], rel, atol=1e-5)
+    assert torch.allclose(out["pose"], pose, atol=1e-4), (out["pose"] - pose).abs().max()
+
+
+def test_paper_streams_like_its_batched_windows(paper: AvatarJLM) -> None:
+    s = signals(5, seed=2)
+    tracker = JLMTracker(paper, window=3, name="jlm:paper")
+    streamed = np.stack([tracker.act(f) for f in s])
+    assert np.allclose(streamed, tracker.predict(s), atol=1e-5)
+    reference = ModelTracker(paper, window=3).predict(s)  # the plain forward pass on every window
+    assert np.allclose(streamed, reference, atol=1e-4), np.abs(streamed - reference).max()
+
+
+def test_tiny_paper_structure_matches_released_forward_on_batches() -> None:
+    model = tiny()
+    x = torch.from_numpy(np.stack([signals(9, seed=s) for s in (4, 5)]))
+    with torch.no_grad():
+        out = model(x)
+        pose, _, _ = released_forward(model, x)
+    assert torch.allclose(out["pose"], pose, atol=1e-5)
+
+
+def test_released_fk_rotation() -> None:
+    gen = np.random.default_rng(0)
+    R = torch.from_numpy(axis_angle_to_matrix(gen.normal(size=(200, 3)) * 1.5)).float()
+    d6 = torch.cat([R[..., :, 0], R[..., :, 1]], -1)
+    assert torch.allclose(released_fk_rotation(d6), R, atol=1e-5)  # proper rotations pass unchanged
+    noisy = d6 + 0.05 * torch.from_numpy(gen.normal(size=d6.shape)).float()  # non-orthonormal predictions
+    ours, theirs = released_fk_rotation(noisy), released_fk_matrix(noisy)
+    assert torch.allclose(ours, theirs, atol=1e-5)
+    assert torch.allclose(ours.transpose(-1, -2) @ ours, torch.eye(3).expand(200, 3, 3), atol=1e-5)
+
+
+def test_expand_signal_matches_numpy() -> None:
+    s = signals(6)
+    ours = expand_signal(torch.from_numpy(s)).reshape(6, -1).numpy()
+    assert np.array_equal(ours, expand_to_full(s))
+
+
+def test_stage1_replaces_tracked_joints() -> None:
+    model = from_config("small").eval()
+    s = signals(3)
+    with torch.no_grad():
+        out = model(torch.from_numpy(s)[None])
+    pos = s[:, 36:45].reshape(3, 3, 3)
+    expected = pos - pos[:, :1]
+    got = out["stage1_positions"][0, :, list(TRACKED)].numpy()
+    assert np.allclose(got, expected, atol=1e-6)
+    assert out["pose"].shape == (1, 3, 132) and out["stage1_pose"].shape == (1, 3, 132)
+
+
+def test_small_streaming_equals_batched_and_forward() -> None:
+    torch.manual_seed(0)
+    model = from_config("small").eval()
+    s = signals(50, seed=7)
+    tracker = JLMTracker(model, window=41, name="jlm:small", batch_size=4)
+    streamed = np.stack([tracker.act(f) for f in s])
+    batched = tracker.predict(s)
+    assert np.allclose(streamed, batched, atol=1e-5), np.abs(streamed - batched).max()
+    reference = ModelTracker(model, window=41).predict(s)
+    assert np.allclose(streamed, reference, atol=1e-4), np.abs(streamed - reference).max()
+    tracker.reset()
+    assert np.allclose(tracker.act(s[0]), streamed[0], atol=1e-6)  # reset starts a new stream
+
+
+def test_small_bf16_stays_close_to_fp32() -> None:
+    torch.manual_seed(0)
+    model = from_config("small").eval()
+    s = signals(45, seed=8)
+    fp32 = JLMTracker(model, window=41).predict(s)
+    bf16_tracker = JLMTracker(model, window=41, bf16=True)
+    bf16 = bf16_tracker.predict(s)
+    assert bf16.dtype == np.float32
+    assert not np.array_equal(bf16, fp32)  # autocast really ran in bf16
+    assert np.abs(bf16 - fp32).max() < 0.1
+    assert np.allclose(np.stack([bf16_tracker.act(f) for f in s[:3]]), bf16[:3], atol=2e-2)
+
+
+@pytest.mark.parametrize("config", ["small", "tiny-paper"])
+def test_forward_backward_reaches_every_parameter(config: str) -> None:
+    model = from_config("small") if config == "small" else tiny()
+    model.train()
+    x = torch.from_numpy(np.stack([signals(8, seed=1), signals(8, seed=2)]))
+    mask = torch.zeros(2, 8, 22, dtype=torch.bool)
+    mask[:, :, 4] = True
+    out = model(x, token_mask=mask)
+    loss = out["pose"].abs().mean() + out["stage1_positions"].abs().mean() + out["stage1_pose"].abs().mean()
+    loss.backward()
+    for name, p in model.named_parameters():
+        assert p.grad is not None and torch.isfinite(p.grad).all(), name
+    assert model.motion_net.temp_embed.grad[:, 8:].abs().sum() == 0  # frames beyond the window: untouched
+
+
+def test_token_mask_changes_the_output_and_is_checked() -> None:
+    model = from_config("small").eval()
+    x = torch.from_numpy(signals(5))[None]
+    mask = torch.zeros(1, 5, 44, dtype=torch.bool)
+    mask[:, :, 0] = True
+    with torch.no_grad():
+        assert not torch.allclose(model(x)["pose"], model(x, token_mask=mask)["pose"])
+    with pytest.raises(ValueError, match="token_mask"):
+        model(x, token_mask=torch.zeros(1, 5, 7, dtype=torch.bool))
+
+
+def test_bad_input_is_refused() -> None:
+    model = from_config("small")
+    with pytest.raises(ValueError, match="54"):
+        model(torch.zeros(1, 4, 50))
+    with pytest.raises(ValueError, match="temporal embedding"):
+        model.encode(torch.zeros(1, 201, 45, 64))
+    with pytest.raises(ValueError, match="configuration"):
+        from_config("huge")
