@@ -93,3 +93,17 @@ def test_support_points_lie_on_the_geoms(replayer: Replayer, clip) -> None:
 def test_replay_rejects_bad_fps(replayer: Replayer, clip) -> None:
     with pytest.raises(ValueError, match="fps"):
         replayer.replay(clip.root_translation, clip.local_rotations, 0.0, fps=0.0)
+
+
+def test_fast_quaternions_match_scipy() -> None:
+    from jlm_env.physics.replay import matrices_to_quats
+    from jlm_env.rotations import axis_angle_to_matrix, matrix_to_quat
+
+    rng = np.random.default_rng(0)
+    aa = rng.normal(size=(500, 3)) * np.array([[1.0], [2.0], [3.0], [0.0], [1e-9]]).repeat(100, axis=0)
+    aa[-100:-90] = np.pi * np.eye(3)[rng.integers(0, 3, 10)]  # half turns: w = 0
+    R = axis_angle_to_matrix(aa)
+    q = matrices_to_quats(R)
+    ref = matrix_to_quat(R)
+    same = np.minimum(np.abs(q - ref).max(axis=1), np.abs(q + ref).max(axis=1))  # q and -q are one rotation
+    assert same.max() < 1e-12

@@ -31,6 +31,27 @@ SUPPORT_HEIGHT = 0.02
 _BOX_CORNERS = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=float)
 
 
+def matrices_to_quats(R: np.ndarray) -> np.ndarray:
+    """(..., 3, 3) rotations -> (..., 4) unit quaternions wxyz with w >= 0 (Shepperd's method in numpy: about
+    4x faster than scipy's, which also checks determinants; the replay's largest cost otherwise)."""
+    R = np.asarray(R, dtype=np.float64)
+    m00, m01, m02 = R[..., 0, 0], R[..., 0, 1], R[..., 0, 2]
+    m10, m11, m12 = R[..., 1, 0], R[..., 1, 1], R[..., 1, 2]
+    m20, m21, m22 = R[..., 2, 0], R[..., 2, 1], R[..., 2, 2]
+    # Four candidate solutions, each stable when its leading component is the largest.
+    cand = np.stack([
+        np.stack([1 + m00 + m11 + m22, m21 - m12, m02 - m20, m10 - m01], axis=-1),
+        np.stack([m21 - m12, 1 + m00 - m11 - m22, m01 + m10, m02 + m20], axis=-1),
+        np.stack([m02 - m20, m01 + m10, 1 - m00 + m11 - m22, m12 + m21], axis=-1),
+        np.stack([m10 - m01, m02 + m20, m12 + m21, 1 - m00 - m11 + m22], axis=-1),
+    ], axis=-2)  # fmt: skip
+    best = np.argmax(np.stack([cand[..., 0, 0], cand[..., 1, 1], cand[..., 2, 2], cand[..., 3, 3]], axis=-1),
+                     axis=-1)  # fmt: skip
+    q = np.take_along_axis(cand, best[..., None, None], axis=-2)[..., 0, :]
+    q /= np.linalg.norm(q, axis=-1, keepdims=True)
+    return np.where(q[..., :1] < 0, -q, q)
+
+
 def default_model_path() -> Path:
     """The packaged humanoid (``assets/smpl_humanoid.xml``)."""
     return asset_path(MODEL_FILE)
@@ -108,7 +129,6 @@ class Replayer:
         self._root_pos_cols = int(m.jnt_qposadr[jnt[0]]) + np.arange(3)
         floor = self._id(mujoco.mjtObj.mjOBJ_GEOM, "floor", path)
         self.floor_geom = floor
-        # Box-plane collision also reports box corners beyond the margin; keep the documented list only.
         self._listed_within = float(m.geom_margin[floor] + m.geom_gap[floor])
         self.geom_ids = np.array([g for g in range(m.ngeom) if g != floor])
         self.geom_names = tuple(mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) for g in self.geom_ids)
@@ -203,7 +223,7 @@ class Replayer:
             raise ValueError(f"pose has NaN/inf at frame {int(np.argmax(bad))}")
         qpos = np.empty((trans.shape[0], self.model.nq))
         qpos[:, self._root_pos_cols] = trans - np.array([0.0, 0.0, float(floor_height)])
-        qpos[:, self._quat_cols] = matrix_to_quat(rot).reshape(len(rot), -1)
+        qpos[:, self._quat_cols] = matrices_to_quats(rot).reshape(len(rot), -1)
         return qpos
 
     def pose_from_qpos(self, qpos: np.ndarray, floor_height: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
@@ -268,10 +288,22 @@ class Replayer:
         if n == 0:
             return np.zeros(0, dtype=int), np.zeros(0), np.zeros((0, 3))
         con = self.data.contact
-        g = con.geom[:n]
+        _, geom, dist, pos = self._floor_contacts(np.array([n]), [con.geom], [con.dist], [con.pos])
+        return geom, dist.copy(), pos.copy()
+
+    def _floor_contacts(self, counts: np.ndarray, geoms: list, dists: list,
+                        poss: list) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+        """Raw per-frame contact buffers -> floor contacts within the gap: (frame, geom column, dist, pos)."""
+        if not geoms:
+            return np.zeros(0, dtype=int), np.zeros(0, dtype=int), np.zeros(0), np.zeros((0, 3))
+        frame = np.repeat(np.arange(len(counts)), counts)
+        g = np.concatenate(geoms)
+        dist = np.concatenate(dists)
+        pos = np.concatenate(poss)
+        # Box-plane collision also reports box corners beyond the gap; keep the documented list only.
+        keep = (g == self.floor_geom).any(axis=1) & (dist < self._listed_within)
         other = np.where(g[:, 0] == self.floor_geom, g[:, 1], g[:, 0])
-        keep = (g == self.floor_geom).any(axis=1) & (con.dist[:n] < self._listed_within)
-        return self._geom_col[other[keep]], con.dist[:n][keep].copy(), con.pos[:n][keep].copy()
+        return frame[keep], self._geom_col[other[keep]], dist[keep], pos[keep]
 
     def replay(self, root_translation: np.ndarray, local_rotations: np.ndarray, floor_height: float = 0.0,
                fps: float = 60.0, residual: bool = True) -> ReplayResult:  # fmt: skip
@@ -280,33 +312,37 @@ class Replayer:
         if not (np.isfinite(fps) and fps > 0):
             raise ValueError(f"fps must be positive, got {fps}")
         qpos = self.qpos_from_pose(root_translation, local_rotations, floor_height)
-        T, G = len(qpos), len(self.geom_ids)
-        m, d, ids = self.model, self.data, self.geom_ids
-        xpos = np.empty((T, G, 3))
-        xmat = np.empty((T, G, 9))
-        frames, geoms, dists, poss = [], [], [], []
+        T = len(qpos)
+        m, d = self.model, self.data
+        # The per-frame loop only copies MuJoCo's buffers (whole arrays: cheaper than fancy indexing);
+        # selection, filtering and all arithmetic happen in numpy over all frames afterwards.
+        xpos_all = np.empty((T, m.ngeom, 3))
+        xmat_all = np.empty((T, m.ngeom, 9))
+        counts = np.zeros(T, dtype=int)
+        geoms, dists, poss = [], [], []
         for t in range(T):
             d.qpos[:] = qpos[t]
             mujoco.mj_kinematics(m, d)
             mujoco.mj_collision(m, d)
-            xpos[t] = d.geom_xpos[ids]
-            xmat[t] = d.geom_xmat[ids]
-            if d.ncon:
-                g, dist, pos = self._read_contacts()
-                frames.append(np.full(len(g), t))
-                geoms.append(g)
-                dists.append(dist)
-                poss.append(pos)
+            xpos_all[t] = d.geom_xpos
+            xmat_all[t] = d.geom_xmat
+            n = d.ncon
+            if n:
+                con = d.contact
+                counts[t] = n
+                geoms.append(con.geom.copy())
+                dists.append(con.dist.copy())
+                poss.append(con.pos.copy())
+        xpos, xmat = xpos_all[:, self.geom_ids], xmat_all[:, self.geom_ids]
+        frame, geom, dist, pos = self._floor_contacts(counts, geoms, dists, poss)
         bottom = self._bottoms(xpos, xmat)
         fg = bottom[:, self.foot_cols]
-        cat = lambda parts, shape, dt: np.concatenate(parts) if parts else np.zeros(shape, dtype=dt)  # noqa: E731
         result = ReplayResult(
             fps=float(fps), floor_height=float(floor_height), body_weight=self.body_weight,
             geom_names=self.geom_names, lowest_height=bottom.min(axis=1), lowest_geom=bottom.argmin(axis=1),
             geom_bottom=bottom, foot_height=np.stack([fg[:, :2].min(axis=1), fg[:, 2:].min(axis=1)], axis=1),
             foot_geom_height=fg, foot_geom_xy=xpos[:, self.foot_cols, :2].copy(),
-            contact_frame=cat(frames, (0,), int), contact_geom=cat(geoms, (0,), int),
-            contact_dist=cat(dists, (0,), float), contact_pos=cat(poss, (0, 3), float), qpos=qpos)  # fmt: skip
+            contact_frame=frame, contact_geom=geom, contact_dist=dist, contact_pos=pos, qpos=qpos)  # fmt: skip
         if residual:
             from jlm_env.physics.residual import ResidualSolver
 
