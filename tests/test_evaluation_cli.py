@@ -29,12 +29,12 @@ def test_weights_option():
         ecli._weights(["jlm"])
 
 
-def test_missing_weights_fail_unless_skipped(tmp_path):
+def test_missing_weights_fail_unless_skipped(tmp_path, capsys):
     with pytest.raises(FileNotFoundError):
         ecli.build_trackers(["avatarposer"], {"avatarposer": str(tmp_path / "none.pt")}, "cpu", skip_missing=False)
-    with pytest.warns(UserWarning, match="skipping tracker 'avatarposer'"):
-        trackers, skipped = ecli.build_trackers(["tpose", "avatarposer"], {"avatarposer": str(tmp_path / "none.pt")},
-                                                "cpu", skip_missing=True)
+    trackers, skipped = ecli.build_trackers(["tpose", "avatarposer"], {"avatarposer": str(tmp_path / "none.pt")},
+                                            "cpu", skip_missing=True)
+    assert "warning: skipping tracker 'avatarposer'" in capsys.readouterr().err
     assert list(trackers) == ["tpose"] and "avatarposer" in skipped
 
 

@@ -89,7 +89,8 @@ def test_comparison_video_files(tmp_path, small_run):
                             max_seconds=0.5, size=160, title=clip.clip_id, pred_name="lag")
     frames = imageio.mimread(mp4, format="FFMPEG")
     assert len(frames) == 10 and frames[0].shape == (160, 320, 3)  # 0.5 s at 20 fps, two panels
-    assert len(imageio.mimread(gif)) == 5
+    gif_frames = imageio.mimread(gif)
+    assert len(gif_frames) == 5 and gif_frames[0].shape[:2] == (160, 320)
     assert not list(tmp_path.glob(".*"))  # no temporary files left behind
 
 

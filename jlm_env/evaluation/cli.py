@@ -11,7 +11,6 @@ import argparse
 import datetime as _dt
 import subprocess
 import sys
-import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
@@ -92,7 +91,7 @@ def build_trackers(specs: Sequence[str], weights: dict[str, str], device: str,
             if not skip_missing:
                 raise
             skipped[spec] = str(err)
-            warnings.warn(f"skipping tracker {spec!r}: {err}", stacklevel=2)
+            print(f"warning: skipping tracker {spec!r}: {err}", file=sys.stderr)
     return trackers, skipped
 
 

@@ -108,14 +108,12 @@ def _video_html(videos: Sequence[ClipVideo]) -> str:
         return '<p class="note">No videos (run with --videos K to render the K worst clips).</p>'
     items = []
     for v in videos:
-        media = []
-        if v.mp4:
-            media.append(f'<video controls loop muted src="{html.escape(v.mp4)}" width="640"></video>')
-        if v.gif:
-            media.append(f'<img alt="{html.escape(v.clip_id)} animation" src="{html.escape(v.gif)}">')
-        items.append(f"<figure>{''.join(media)}<figcaption>{html.escape(v.clip_id)}: {html.escape(v.tracker)}, "
-                     f"MPJPE {v.mpjpe:.2f} cm (left ground truth, right prediction coloured by joint error, "
-                     "green 0 to red 15 cm or more, grey ghost = ground truth)</figcaption></figure>")  # fmt: skip
+        media = f'<img alt="{html.escape(v.clip_id)} animation" src="{html.escape(v.gif)}" width="640">' if v.gif else ""
+        link = f' <a href="{html.escape(v.mp4)}">MP4</a>' if v.mp4 else ""
+        items.append(f"<figure>{media}<figcaption>{html.escape(v.clip_id)}: {html.escape(v.tracker)}, "
+                     f"MPJPE {v.mpjpe:.2f} cm{link}. Left ground truth; right the prediction coloured by joint "
+                     "error (green 0 to red 15 cm or more) over a grey ghost of the ground truth; the clip's "
+                     "worst seconds.</figcaption></figure>")  # fmt: skip
     return f'<div class="videos">{"".join(items)}</div>'
 
 

@@ -59,6 +59,7 @@ def _atomic_video(path: Path, write: Callable[[Path], None]) -> Path:
     os.close(fd)
     try:
         write(Path(tmp))
+        os.chmod(tmp, 0o644)  # mkstemp makes files private; a video is meant to be shared
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -78,7 +79,7 @@ def write_mp4(path: str | os.PathLike, frames: Iterable[np.ndarray], fps: float)
     return _atomic_video(Path(path), write)
 
 
-def write_gif(path: str | os.PathLike, frames: Iterable[np.ndarray], fps: float, scale: int = 2) -> Path:
+def write_gif(path: str | os.PathLike, frames: Iterable[np.ndarray], fps: float, scale: int = 1) -> Path:
     """Looping GIF, every frame subsampled by ``scale`` in both directions (GIFs are large)."""
     small = [np.ascontiguousarray(f[::scale, ::scale]) for f in frames]
     if not small:

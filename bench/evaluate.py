@@ -1,0 +1,51 @@
+"""The whole cmu-sample test evaluation of every built-in tracker (those with weights), in both modes:
+wall seconds and frames per second per tracker, physics replay included.
+
+``python -m bench evaluate``; ``python -m bench.evaluate --max-frames 300`` for a quick run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+
+from bench.common import write_result
+from jlm_env.evaluation.cli import BUILTIN_TRACKERS, EvaluationRequest, run_evaluation
+from jlm_env.evaluation.results import GROUND_TRUTH
+
+
+def measure(mode: str, max_frames: int | None = None) -> dict[str, object]:
+    """One fresh evaluation run (no videos) in ``mode``; per-tracker inference/physics seconds."""
+    with tempfile.TemporaryDirectory(prefix=f"bench-evaluate-{mode}-") as tmp:
+        t0 = time.perf_counter()
+        out = run_evaluation(EvaluationRequest(trackers=BUILTIN_TRACKERS, out=Path(tmp) / "run", mode=mode,
+                                               max_frames=max_frames, videos=0, skip_missing_weights=True,
+                                               progress=True))  # fmt: skip
+        wall = time.perf_counter() - t0
+    frames = int(out.doc["frames"])
+    per_tracker = {}
+    for name, t in out.doc["timings_s"].items():
+        busy = t["inference"] + t["physics"]
+        per_tracker[name] = {
+            "inference_s": round(t["inference"], 2), "physics_s": round(t["physics"], 2),
+            "frames_per_s": round(frames / busy, 1) if busy > 0 else None,
+            "inference_frames_per_s": round(frames / t["inference"], 1) if name != GROUND_TRUTH and t["inference"] else None,
+            "MPJPE_cm": round(out.doc["trackers"].get(name, out.doc["ground_truth"])["MPJPE"], 3),
+        }  # fmt: skip
+    return {"wall_s": round(wall, 1), "frames": frames, "clips": max(out.doc["num_clips"].values()),
+            "skipped": sorted(out.skipped), "trackers": per_tracker}  # fmt: skip
+
+
+def main(max_frames: int | None = None) -> None:
+    results = {mode: measure(mode, max_frames) for mode in ("batched", "streaming")}
+    b, s = results["batched"]["trackers"], results["streaming"]["trackers"]
+    results["modes_agree_MPJPE"] = all(abs(b[n]["MPJPE_cm"] - s[n]["MPJPE_cm"]) < 1e-3 for n in b)
+    write_result("evaluate" if max_frames is None else f"evaluate-max{max_frames}", results)
+
+
+if __name__ == "__main__":
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--max-frames", type=int, default=None)
+    main(ap.parse_args().max_frames)
