@@ -79,6 +79,8 @@ class TrainConfig:
     max_minutes: float = 0.0  # wall-clock budget for the optimisation steps (0 = none)
     stop_after: int = 0  # checkpoint and stop at this step without finishing (tests a kill / resume)
     test_eval: bool = False  # at the end, evaluate the best weights on the whole test split
+    test_frames: int = 0  # frames per clip of that final evaluation (0 = all)
+    offline_eval: bool = False  # evaluate with non-causal full windows (AGRoL's protocol; agrol-mlp only)
 
     def __post_init__(self) -> None:
         if self.steps < 1 or self.batch_size < 1 or self.lr <= 0:
@@ -138,16 +140,11 @@ def evaluate_tracker(tracker: Any, sequences: Sequence[EvalSequence], progress: 
     return mean_over_sequences(rows)
 
 
-def model_tracker(model: nn.Module, spec: str, bf16: bool = False) -> Any:
-    """The registry's tracker around ``model`` (its streaming class for jlm when available)."""
-    from policies.base import ModelTracker
+def model_tracker(model: nn.Module, spec: str, bf16: bool = False, offline: bool = False) -> Any:
+    """The registry's tracker around ``model`` (causal sliding windows unless ``offline``)."""
     from policies.registry import tracker_for_model
 
-    try:
-        return tracker_for_model(model, spec, bf16=bf16)
-    except ValueError:  # a tracker class that is not importable: the generic one gives the same poses
-        return ModelTracker(model, window=model.config.window, name=spec,
-                            start=getattr(model, "window_start", "grow"), bf16=bf16)  # fmt: skip
+    return tracker_for_model(model, spec, bf16=bf16, **({"offline": True} if offline else {}))
 
 
 # ----------------------------------------------------------------------------------------- checkpoints
@@ -313,7 +310,7 @@ def train(cfg: TrainConfig, train_clips: Sequence[MotionClip] | None = None,
 
     def validate(at: int) -> dict[str, float]:
         raw_model.eval()
-        metrics = evaluate_tracker(model_tracker(raw_model, cfg.model_spec, cfg.bf16), val_seqs)
+        metrics = evaluate_tracker(model_tracker(raw_model, cfg.model_spec, cfg.bf16, cfg.offline_eval), val_seqs)
         raw_model.train()
         row = {"step": at, **{k: metrics[k] for k in VAL_METRICS}}
         val_log.write(row)
@@ -402,9 +399,11 @@ def train(cfg: TrainConfig, train_clips: Sequence[MotionClip] | None = None,
 
             best_model, _ = model_from_checkpoint(out / "best.pt", device=device)
             t0 = time.perf_counter()
-            test = evaluate_tracker(model_tracker(best_model, cfg.model_spec, cfg.bf16), eval_sequences(test_clips),
-                                    progress=progress)  # fmt: skip
-            summary.update(test=test, test_eval_minutes=(time.perf_counter() - t0) / 60.0)
+            tracker = model_tracker(best_model, cfg.model_spec, cfg.bf16, cfg.offline_eval)
+            test = evaluate_tracker(tracker, eval_sequences(test_clips, cfg.test_frames), progress=progress)
+            summary.update(test=test, test_eval_minutes=(time.perf_counter() - t0) / 60.0,
+                           test_protocol="offline windows" if cfg.offline_eval else "causal sliding window",
+                           test_frames_per_clip=cfg.test_frames or "all")  # fmt: skip
         atomic_write_json(out / "summary.json", summary)
     if tb is not None:
         tb.close()
@@ -442,6 +441,8 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
         "stop_after": "checkpoint and stop at this step (to test --resume)",
         "test_eval": "evaluate the best weights on the whole test split at the end",
         "masked_training": "AvatarJLM random token masking (jlm)",
+        "test_frames": "frames per clip of the final test evaluation (0 = all)",
+        "offline_eval": "evaluate with offline full windows (AGRoL's protocol)",
     }  # fmt: skip
     for f in fields(TrainConfig):
         flag = "--" + f.name.replace("_", "-")
@@ -472,8 +473,65 @@ def run_cli(args: argparse.Namespace) -> int:
     return 0
 
 
+def read_csv(path: str | Path) -> dict[str, np.ndarray]:
+    """A run's train.csv / val.csv as columns of floats."""
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    if not rows:
+        raise ValueError(f"{path}: no rows")
+    return {k: np.array([float(r[k]) for r in rows]) for k in rows[0]}
+
+
+def plot_training_curves(runs: dict[str, str | Path], out: str | Path, smooth: int = 10) -> Path:
+    """One PNG: train loss (moving average over ``smooth`` logged points, log scale) and validation MPJPE
+    against step, one line per run (``label -> run folder``)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax_loss, ax_val) = plt.subplots(1, 2, figsize=(11, 4))
+    for label, folder in runs.items():
+        tr = read_csv(Path(folder) / "train.csv")
+        k = max(1, min(smooth, len(tr["loss"])))
+        avg = np.convolve(tr["loss"], np.ones(k) / k, mode="valid")
+        ax_loss.plot(tr["step"][k - 1 :], avg, label=label)
+        if (Path(folder) / "val.csv").exists():
+            va = read_csv(Path(folder) / "val.csv")
+            ax_val.plot(va["step"], va["MPJPE"], marker="o", label=label)
+    ax_loss.set(xlabel="step", ylabel="train loss (own loss of each tracker)", yscale="log",
+                title="training loss (moving average)")  # fmt: skip
+    ax_val.set(xlabel="step", ylabel="MPJPE (cm)", title="validation MPJPE (test clips, causal, head-aligned)")
+    for ax in (ax_loss, ax_val):
+        ax.grid(alpha=0.3)
+        ax.legend()
+    fig.tight_layout()
+    import io
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    plt.close(fig)
+    return atomic_write(out, lambda f: f.write(buf.getvalue()))
+
+
+def run_curves_cli(args: argparse.Namespace) -> int:
+    runs = {}
+    for item in args.runs:
+        label, sep, folder = item.partition("=")
+        if not sep:
+            print(f"jlm-env train-curves: expected LABEL=RUN_FOLDER, got {item!r}", file=sys.stderr)
+            return 2
+        runs[label] = folder
+    print(plot_training_curves(runs, args.out))
+    return 0
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("train", help="train a tracker (AvatarJLM, AvatarPoser, AGRoL-MLP)",
                               description=__doc__.split("\n\n")[0])  # fmt: skip
     _add_arguments(p)
     p.set_defaults(func=run_cli)
+    c = subparsers.add_parser("train-curves", help="plot train loss and validation MPJPE of training runs")
+    c.add_argument("runs", nargs="+", help="LABEL=RUN_FOLDER (a folder written by jlm-env train)")
+    c.add_argument("--out", default="docs/training_curves.png", help="PNG to write")
+    c.set_defaults(func=run_curves_cli)

@@ -116,3 +116,16 @@ def test_cli_parses_train_options_and_rejects_bad_ones(capsys: pytest.CaptureFix
     args.steps = 0
     assert args.func(args) == 2
     assert "steps" in capsys.readouterr().err
+
+
+def test_jlm_trains_with_masked_tokens_and_bf16(tmp_path: Path) -> None:
+    clips = _clips()
+    summary = train(_cfg(tmp_path / "j", tracker="jlm", config="small", steps=2, masked_training=True,
+                         bf16=True, val_frames=12), clips, clips[:1], progress=False)  # fmt: skip
+    with open(tmp_path / "j" / "train.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 2 and all(np.isfinite(float(r["loss"])) for r in rows)
+    assert "stage1_positions" in rows[0] and "velocity5" in rows[0]
+    assert np.isfinite(summary["last_val"]["MPJPE"])
+    ck = torch.load(tmp_path / "j" / "last.pt", weights_only=True)
+    assert ck["tracker"] == "jlm:small" and ck["train_config"]["masked_training"] is True
