@@ -78,6 +78,10 @@ def test_evaluate_clips_ground_truth_row_and_resume(tmp_path):
     assert tracker.calls == 3
     assert third["lag"][1].metrics["MPJPE"] == pytest.approx(evs["lag"][1].metrics["MPJPE"])
 
+    # The ground truth has its own folder, which no tracker spec can map to.
+    assert (run.root / "clips" / "_ground_truth" / "synthetic1.json").exists()
+    assert run.clip_path("ground_truth", "x") != run.clip_path(GROUND_TRUTH, "x")
+    assert run.clip_path("mod.sub:Cls", "x").parent.name == "mod.sub_Cls"
     saved = json.loads(run.clip_path("lag", "synthetic1").read_text())
     assert saved["num_frames"] == 59 and len(saved["per_frame_error"]) == 59
     assert harness.ClipEvaluation.from_json(saved).contact_array("gt").shape == (59, 4)

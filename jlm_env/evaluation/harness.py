@@ -19,7 +19,6 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from jlm_env.data.contacts import contact_labels, estimate_floor
-
 from jlm_env.evaluation.results import GROUND_TRUTH, ClipEvaluation, RunFolder
 from jlm_env.metrics.kinematic import kinematic_metrics, per_frame_position_error, per_joint_position_error
 from jlm_env.motion import CONTACT_JOINTS, MotionClip

@@ -49,7 +49,7 @@ def all_units() -> dict[str, str]:
 
 def safe_name(name: str) -> str:
     """A tracker spec as a folder name (``module:Class`` -> ``module_Class``)."""
-    return re.sub(r"[^A-Za-z0-9._-]+", "_", name).strip("_") or "tracker"
+    return re.sub(r"[^A-Za-z0-9._-]+", "_", name) or "tracker"
 
 
 @dataclass
