@@ -81,6 +81,12 @@ def test_set_offsets_uses_the_clip_skeleton_and_moves_shapes() -> None:
     rest_axis = rest_rep.model.geom_quat[g]  # only to show it changed
     assert abs(abs(axis @ bone) / np.linalg.norm(bone) - 1.0) < 0.01
     assert not np.allclose(m.geom_quat[g], rest_axis)
+    # Analytic bottoms and MuJoCo's collision distances agree on the moved (scaled) shapes too.
+    res = rep.replay(clip.root_translation - [0, 0, 0.03], clip.local_rotations, 0.0, clip.fps, residual=False)
+    for t in range(5):
+        geom, dist, _ = res.contacts_at(t)
+        for k in np.unique(geom):
+            assert dist[geom == k].min() == pytest.approx(res.geom_bottom[t, k], abs=1e-9)
     # Back to the neutral skeleton restores the packaged geometry exactly.
     rep.set_offsets(Skeleton.smpl("neutral").offsets)
     np.testing.assert_allclose(rep.model.geom_pos, rest_rep.model.geom_pos, atol=1e-12)

@@ -127,6 +127,7 @@ class Replayer:
         adr = [int(m.jnt_qposadr[jnt[0]]) + 3] + [int(m.jnt_qposadr[i]) for i in jnt[1:]]
         self._quat_cols = (np.array(adr)[:, None] + np.arange(4)).reshape(-1)
         self._root_pos_cols = int(m.jnt_qposadr[jnt[0]]) + np.arange(3)
+        self._quat_adr = tuple(adr)
         floor = self._id(mujoco.mjtObj.mjOBJ_GEOM, "floor", path)
         self.floor_geom = floor
         self._listed_within = float(m.geom_margin[floor] + m.geom_gap[floor])
@@ -152,6 +153,7 @@ class Replayer:
         self._rest_geom_size = m.geom_size.copy()
         self._rest_site_pos = m.site_pos.copy()
         self._residual = None
+        self._refresh_shapes()
 
     def _id(self, kind: mujoco.mjtObj, name: str, path: Path) -> int:
         """Id of a named model element; a clear error naming the file if it is missing."""
@@ -207,6 +209,7 @@ class Replayer:
                 m.site_pos[s] = scale * R @ self._rest_site_pos[s]
         # Bounding volumes for the collision broad/mid phase follow the moved geoms (MuJoCo 4 changelog).
         mujoco.mj_setConst(m, self.data)
+        self._refresh_shapes()
 
     # -------------------------------------------------------------------------------------------- qpos
     def qpos_from_pose(self, root_translation: np.ndarray, local_rotations: np.ndarray,
@@ -234,15 +237,21 @@ class Replayer:
         return trans, quat_to_matrix(quats)
 
     # ------------------------------------------------------------------------------------------ replay
+    def _refresh_shapes(self) -> None:
+        """Per-geom extents for the analytic bottoms: lowest z = centre z - sum_i |R[2, i]| ext_i - radius, with
+        ext = half sizes (box), (0, 0, half-length) (capsule), 0 (sphere); exact for all three."""
+        m = self.model
+        size = m.geom_size[self.geom_ids]
+        types = m.geom_type[self.geom_ids]
+        box = types == mujoco.mjtGeom.mjGEOM_BOX
+        cap = types == mujoco.mjtGeom.mjGEOM_CAPSULE
+        self._ext = np.where(box[:, None], size, 0.0)
+        self._ext[cap, 2] = size[cap, 1]
+        self._rad = np.where(box, 0.0, size[:, 0])
+
     def _bottoms(self, xpos: np.ndarray, xmat: np.ndarray) -> np.ndarray:
         """(..., G) exact lowest z of each humanoid geom from (..., G, 3) centres and (..., G, 9) rotations."""
-        size = self.model.geom_size[self.geom_ids]
-        out = np.empty(xpos.shape[:-1])
-        c, b, s = self._caps, self._boxes, self._spheres
-        out[..., c] = xpos[..., c, 2] - np.abs(xmat[..., c, 8]) * size[c, 1] - size[c, 0]
-        out[..., b] = xpos[..., b, 2] - (np.abs(xmat[..., b, 6:9]) * size[b]).sum(axis=-1)
-        out[..., s] = xpos[..., s, 2] - size[s, 0]
-        return out
+        return xpos[..., 2] - (np.abs(xmat[..., 6:9]) * self._ext).sum(axis=-1) - self._rad
 
     def support_points(self, xpos: np.ndarray, xmat: np.ndarray) -> np.ndarray:
         """(..., K, 3) geom bottom points that can carry contact: the 8 corners of each box, the bottom of each
@@ -262,11 +271,22 @@ class Replayer:
 
     def frame(self, root_translation: np.ndarray, local_rotations: np.ndarray,
               floor_height: float = 0.0) -> FrameResult:  # fmt: skip
-        """One frame (the environment's per-step check)."""
-        qpos = self.qpos_from_pose(np.asarray(root_translation)[None], np.asarray(local_rotations)[None],
-                                   floor_height)[0]  # fmt: skip
+        """One frame (the environment's per-step check). Same numbers as one frame of :meth:`replay`, with
+        per-call overheads kept small (``mju_mat2Quat`` per joint instead of batched numpy)."""
+        trans = np.asarray(root_translation, dtype=np.float64)
+        rot = np.asarray(local_rotations, dtype=np.float64)
+        if trans.shape != (3,) or rot.shape != (NUM_JOINTS, 3, 3):
+            raise ValueError(f"frame needs root_translation (3,) and local_rotations (22, 3, 3), got "
+                             f"{trans.shape} and {rot.shape}")  # fmt: skip
+        if not (np.isfinite(trans).all() and np.isfinite(rot).all()):
+            raise ValueError("frame: pose has NaN/inf")
         m, d = self.model, self.data
-        d.qpos[:] = qpos
+        qpos = d.qpos
+        qpos[self._root_pos_cols] = trans
+        qpos[self._root_pos_cols[2]] -= float(floor_height)
+        flat = rot.reshape(NUM_JOINTS, 9)
+        for j, a in enumerate(self._quat_adr):
+            mujoco.mju_mat2Quat(qpos[a: a + 4], flat[j])
         mujoco.mj_kinematics(m, d)
         mujoco.mj_collision(m, d)
         xpos, xmat = d.geom_xpos[self.geom_ids], d.geom_xmat[self.geom_ids]
@@ -274,13 +294,14 @@ class Replayer:
         low = int(np.argmin(bottom))
         fg = bottom[self.foot_cols]
         geom, dist, pos = self._read_contacts()
-        shift = np.array([0.0, 0.0, float(floor_height)])
+        site = d.site_xpos.copy()
+        site[:, 2] += float(floor_height)
         return FrameResult(
             lowest_height=float(bottom[low]), lowest_geom=self.geom_names[low],
-            foot_height=np.array([fg[:2].min(), fg[2:].min()]), foot_geom_height=fg,
+            foot_height=np.array([min(fg[0], fg[1]), min(fg[2], fg[3])]), foot_geom_height=fg,
             foot_geom_xy=xpos[self.foot_cols, :2].copy(), geom_bottom=bottom,
             contact_geom=geom, contact_dist=dist, contact_pos=pos,
-            site_xpos={n: d.site_xpos[i] + shift for i, n in enumerate(self.site_names)})  # fmt: skip
+            site_xpos=dict(zip(self.site_names, site)))  # fmt: skip
 
     def _read_contacts(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Floor contacts of the current ``data`` as (geom column, signed distance, position)."""
@@ -288,8 +309,10 @@ class Replayer:
         if n == 0:
             return np.zeros(0, dtype=int), np.zeros(0), np.zeros((0, 3))
         con = self.data.contact
-        _, geom, dist, pos = self._floor_contacts(np.array([n]), [con.geom], [con.dist], [con.pos])
-        return geom, dist.copy(), pos.copy()
+        g, dist = con.geom, con.dist
+        keep = ((g[:, 0] == self.floor_geom) | (g[:, 1] == self.floor_geom)) & (dist < self._listed_within)
+        other = g[:, 0] + g[:, 1] - self.floor_geom
+        return self._geom_col[other[keep]], dist[keep], con.pos[keep]
 
     def _floor_contacts(self, counts: np.ndarray, geoms: list, dists: list,
                         poss: list) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
@@ -301,8 +324,8 @@ class Replayer:
         dist = np.concatenate(dists)
         pos = np.concatenate(poss)
         # Box-plane collision also reports box corners beyond the gap; keep the documented list only.
-        keep = (g == self.floor_geom).any(axis=1) & (dist < self._listed_within)
-        other = np.where(g[:, 0] == self.floor_geom, g[:, 1], g[:, 0])
+        keep = ((g[:, 0] == self.floor_geom) | (g[:, 1] == self.floor_geom)) & (dist < self._listed_within)
+        other = g[:, 0] + g[:, 1] - self.floor_geom  # the humanoid geom of a floor pair
         return frame[keep], self._geom_col[other[keep]], dist[keep], pos[keep]
 
     def replay(self, root_translation: np.ndarray, local_rotations: np.ndarray, floor_height: float = 0.0,
