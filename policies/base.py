@@ -90,6 +90,12 @@ class Tracker(ABC):
     def act(self, observation: np.ndarray) -> np.ndarray:
         """One streamed frame: (54,) observation -> (132,) float32 pose of that frame."""
 
+    def prime(self, history: np.ndarray) -> None:
+        """Feed past frames (k, 54) into the stream without asking for their poses (resuming a stream,
+        benchmarks). The next ``act`` then returns what it would after ``act`` on each of them."""
+        for frame in check_signals(history):
+            self.act(frame)
+
     def predict(self, signals: np.ndarray) -> np.ndarray:
         """A whole sequence: (T, 54) -> (T, 132) float32, the same numbers as ``reset()`` then ``act()`` on
         every frame. Subclasses batch this; the default streams (and leaves the stream reset)."""
@@ -177,6 +183,9 @@ class ModelTracker(Tracker):
             raise RuntimeError(f"tracker {self.name!r} is in offline mode: use predict(), not act()")
         self._frames.append(check_observation(observation))
         return self._run(torch.from_numpy(self._window())[None])[0].numpy()
+
+    def prime(self, history: np.ndarray) -> None:
+        self._frames.extend(check_signals(history)[-self.window :])
 
     def windows(self, signals: np.ndarray) -> Iterator[tuple[np.ndarray, torch.Tensor]]:
         """The causal windows of a sequence, batched: yields (output frame indices, (B, w, 54) windows),

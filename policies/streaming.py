@@ -22,7 +22,7 @@ from policies.jlm import AvatarJLM
 class JLMTracker(ModelTracker):
     """Causal sliding-window AvatarJLM tracker with a per-frame cache (window 41 by default, growing windows
     at the start as the released evaluation does). Keyword arguments as :class:`~policies.base.ModelTracker`
-    (``bf16=True`` runs under bf16 autocast)."""
+    (``bf16=True`` runs the encoder under bf16 autocast)."""
 
     def __init__(self, model: AvatarJLM, window: int = 41, name: str = "jlm", start: str = "grow",
                  bf16: bool = False, batch_size: int = 32, frame_chunk: int = 512) -> None:  # fmt: skip
@@ -46,12 +46,21 @@ class JLMTracker(ModelTracker):
         return torch.cat(parts)
 
     def _last_pose(self, windows: torch.Tensor) -> torch.Tensor:
-        """(B, w, 45, D) cached tokens -> (B, 132) float32 pose of each window's last frame."""
-        return self.model.regress(self.model.encode(windows, last_only=True))[:, -1].float().cpu()
+        """(B, w, 45, D) cached tokens -> (B, 132) float32 pose of each window's last frame. With ``bf16``
+        only the encoder runs under autocast: the per-frame parts (raw world positions in, the pose out)
+        stay in fp32, where bf16's 8-bit mantissa would cost millimetres for little time."""
+        with autocast(self.device, self.bf16):
+            features = self.model.encode(windows, last_only=True)
+        return self.model.regress(features.float())[:, -1].float().cpu()
+
+    def prime(self, history: np.ndarray) -> None:
+        s = torch.from_numpy(check_signals(history)[-self.window :])
+        with torch.inference_mode():
+            self._cache.extend(self._frame_tokens(s))
 
     def act(self, observation: np.ndarray) -> np.ndarray:
         obs = torch.from_numpy(check_observation(observation))
-        with torch.inference_mode(), autocast(self.device, self.bf16):
+        with torch.inference_mode():
             self._cache.append(self._frame_tokens(obs[None])[0])
             return self._last_pose(torch.stack(tuple(self._cache))[None])[0].numpy()
 
@@ -59,7 +68,7 @@ class JLMTracker(ModelTracker):
         s = torch.from_numpy(check_signals(signals))
         T, W = s.shape[0], self.window
         out = np.empty((T, 132), dtype=np.float32)
-        with torch.inference_mode(), autocast(self.device, self.bf16):
+        with torch.inference_mode():
             tokens = self._frame_tokens(s)
             for t in range(min(W - 1, T)):  # growing windows at the start
                 out[t] = self._last_pose(tokens[None, : t + 1])[0].numpy()

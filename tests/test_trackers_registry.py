@@ -164,3 +164,19 @@ def test_model_tracker_validates() -> None:
         tracker.act(obs)
     with pytest.raises(ValueError, match="output_frames"):
         ModelTracker(torch.nn.Linear(54, 132), window=4)
+
+
+@pytest.mark.parametrize("spec", ["avatarposer", "jlm:small", "tpose"])
+def test_prime_resumes_a_stream(spec: str) -> None:
+    torch.manual_seed(0)
+    s = signals(50)
+    if spec == "tpose":
+        make = TPoseTracker
+    else:
+        model = build_model(spec).eval()
+        make = lambda: registry.tracker_for_model(model, spec)  # noqa: E731
+    streamed = make()
+    expected = [streamed.act(f) for f in s][-1]
+    primed = make()
+    primed.prime(s[:-1])
+    assert np.allclose(primed.act(s[-1]), expected, atol=1e-5)

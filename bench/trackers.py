@@ -1,0 +1,118 @@
+"""Per-frame streaming latency of every tracker and configuration, on 1 and 2 threads, fp32 and bf16.
+
+For each (tracker, threads, dtype): the stream is primed with a full window of a real CMU clip (07_01 walk,
+every second frame = 60 fps; a synthetic clip without the data), then ``act`` is timed frame by frame. The
+bf16 runs also report how far their poses are from the same tracker's fp32 poses on the same frames, as
+joint positions after head alignment (FK on the tracker's skeleton, both bodies' heads on the tracked head).
+Models use the shipped weights when present, else a fresh initialisation (latency does not depend on the
+values; the bf16 deviation of untrained weights is only indicative). Goals: jlm:small <= 5 ms/frame on one
+thread; jlm:paper <= 150 ms/frame on 2 threads with bf16 and within 5 mm of its fp32 output.
+
+``python -m bench trackers``; ``JLM_BENCH_TRACKERS=jlm:small,jlm:paper`` restricts the set.
+"""
+
+from __future__ import annotations
+
+import os
+import statistics
+import time
+
+import numpy as np
+import torch
+
+from bench.common import write_result
+from jlm_env.paths import shared_data_dir
+from jlm_env.pose import head_aligned_translation, pose_to_rotations
+from jlm_env.signals import POS, sparse_signal
+from jlm_env.skeleton import Skeleton, forward_kinematics
+
+#: tracker -> frames timed per setting (the paper model takes ~1 s per fp32 frame on this machine kind).
+FRAMES = {"tpose": 200, "avatarposer": 60, "agrol-mlp": 20, "jlm:small": 120, "jlm:paper": 4}
+
+
+def load_signals() -> tuple[np.ndarray, str]:
+    data = shared_data_dir()
+    path = None if data is None else data / "cmu-bvh" / "07_01.bvh"
+    if path is not None and path.is_file():
+        from jlm_env.data.dataset import read_motion_file
+
+        clip = read_motion_file(path)
+        glob, pos = clip.global_rotations[::2], clip.joint_positions[::2]
+        return sparse_signal(glob, pos), "CMU 07_01 at 60 fps"
+    from tests.conftest import make_synthetic_clip
+
+    clip = make_synthetic_clip(400)
+    return sparse_signal(clip.global_rotations, clip.joint_positions), "synthetic clip"
+
+
+def make(spec: str, bf16: bool):
+    """(tracker, where its weights came from)."""
+    from policies.registry import build_model, default_weights_path, make_tracker, tracker_for_model
+
+    if spec == "tpose":
+        return make_tracker("tpose"), "none"
+    if default_weights_path(spec).is_file():
+        return make_tracker(spec, bf16=bf16), str(default_weights_path(spec).name)
+    torch.manual_seed(0)
+    return tracker_for_model(build_model(spec).eval(), spec, bf16=bf16), "random-init"
+
+
+def skeleton_for(tracker) -> Skeleton:
+    body = getattr(getattr(getattr(tracker, "model", None), "config", None), "body", "neutral")
+    return Skeleton.smpl(body)
+
+
+def aligned_positions(poses: np.ndarray, signals: np.ndarray, skel: Skeleton) -> np.ndarray:
+    local = pose_to_rotations(poses)
+    root = head_aligned_translation(local, skel.offsets, signals[:, POS][:, 0:3])
+    return forward_kinematics(local, root, skel.offsets)[0]
+
+
+def stream(tracker, s: np.ndarray, start: int, n: int) -> tuple[np.ndarray, list[float], list[float]]:
+    tracker.reset()
+    tracker.prime(s[start - tracker.window : start])
+    poses, wall, cpu = [], [], []
+    for f in s[start : start + n]:
+        w0, c0 = time.perf_counter(), time.thread_time()
+        poses.append(tracker.act(f))
+        wall.append((time.perf_counter() - w0) * 1e3)
+        cpu.append((time.thread_time() - c0) * 1e3)
+    return np.stack(poses), wall, cpu
+
+
+def main() -> None:
+    chosen = os.environ.get("JLM_BENCH_TRACKERS")
+    specs = chosen.split(",") if chosen else list(FRAMES)
+    s, source = load_signals()
+    results: dict[str, object] = {"signal": source, "note": "ms per streamed frame after a primed window; "
+                                  "cpu_ms = thread CPU time (the machine may be shared)"}  # fmt: skip
+    for spec in specs:
+        n = FRAMES.get(spec, 20)
+        for threads in (1, 2):
+            torch.set_num_threads(threads)
+            fp32_poses = None
+            for dtype in ("fp32", "bf16"):
+                tracker, weights = make(spec, bf16=dtype == "bf16")
+                start = max(tracker.window, 1)
+                stream(tracker, s, start, min(2, n))  # warm-up (allocations, oneDNN kernels)
+                poses, wall, cpu = stream(tracker, s, start, n)
+                entry = {"ms_per_frame_median": round(statistics.median(wall), 3),
+                         "ms_per_frame_mean": round(statistics.fmean(wall), 3),
+                         "cpu_ms_per_frame_median": round(statistics.median(cpu), 3),
+                         "frames": n, "window": tracker.window, "weights": weights}  # fmt: skip
+                if dtype == "fp32":
+                    fp32_poses = poses
+                elif spec != "tpose":
+                    frames = s[start : start + n]
+                    skel = skeleton_for(tracker)
+                    d = np.linalg.norm(aligned_positions(poses, frames, skel)
+                                       - aligned_positions(fp32_poses, frames, skel), axis=-1) * 1e3  # fmt: skip
+                    entry["bf16_vs_fp32_mm_mean"] = round(float(d.mean()), 3)
+                    entry["bf16_vs_fp32_mm_max"] = round(float(d.max()), 3)
+                results[f"{spec}/threads{threads}/{dtype}"] = entry
+                print(spec, threads, dtype, entry, flush=True)
+    write_result("trackers", results)
+
+
+if __name__ == "__main__":
+    main()
