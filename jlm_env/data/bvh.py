@@ -16,7 +16,6 @@ import numpy as np
 
 from jlm_env.data.retarget import CMU_BVH_MAP, JointMap, MotionImportError, SourceMotion, read_text, retarget
 from jlm_env.motion import MotionClip
-from jlm_env.rotations import euler_to_matrix
 from jlm_env.skeleton import Skeleton
 
 #: Metres per cgspeed BVH unit (shared/data/README.md).
@@ -173,8 +172,9 @@ def read_bvh(path: str | Path, scale: float = CGSPEED_SCALE) -> SourceMotion:
 
 def _parse_frames(path: Path, data_lines: list[str], first_line: int, num_channels: int) -> np.ndarray:
     """(F, C) floats; errors name the line (and frame) that is wrong."""
-    try:
-        flat = np.array(" ".join(data_lines).split(), dtype=np.float64)
+    flat: np.ndarray | None
+    try:  # fast C parser; on any problem the per-line pass below finds and names the bad line
+        flat = np.loadtxt(data_lines, dtype=np.float64, comments=None, ndmin=2).ravel()
     except ValueError:
         flat = None
     if flat is None or flat.size != len(data_lines) * num_channels:
@@ -188,13 +188,37 @@ def _parse_frames(path: Path, data_lines: list[str], first_line: int, num_channe
                     float(p)
                 except ValueError:
                     raise MotionImportError(f"{path}: line {first_line + k} (frame {k}): non-numeric value {p!r}") from None
-        raise MotionImportError(f"{path}: frame data do not match the channel count")  # unreachable in practice
+        raise MotionImportError(f"{path}: line {first_line}: frame data do not parse as {num_channels} numbers per line")
     values = flat.reshape(len(data_lines), num_channels)
     bad = ~np.isfinite(values).all(axis=1)
     if bad.any():
         k = int(np.argmax(bad))
         raise MotionImportError(f"{path}: line {first_line + k} (frame {k}): NaN or infinite value")
     return values
+
+
+def _axis_rotations(deg: np.ndarray, axis: str) -> np.ndarray:
+    """(N,) degrees -> (N, 3, 3) rotations about one axis."""
+    r = np.radians(deg)
+    c, s = np.cos(r), np.sin(r)
+    out = np.zeros(deg.shape + (3, 3))
+    i, j = {"X": (1, 2), "Y": (2, 0), "Z": (0, 1)}[axis]
+    k = 3 - i - j
+    out[:, k, k] = 1.0
+    out[:, i, i] = c
+    out[:, j, j] = c
+    out[:, i, j] = -s
+    out[:, j, i] = s
+    return out
+
+
+def euler_intrinsic(deg: np.ndarray, order: str) -> np.ndarray:
+    """(N, k) degrees -> (N, 3, 3) = R_order[0] R_order[1] ... (intrinsic, as BVH channels); the same as
+    ``euler_to_matrix`` (scipy), about 10x faster for the BVH's many small batches."""
+    out = _axis_rotations(deg[:, 0], order[0])
+    for n, axis in enumerate(order[1:], start=1):
+        out = out @ _axis_rotations(deg[:, n], axis)
+    return out
 
 
 def _to_source(path: Path, joints: list[_Joint], values: np.ndarray, fps: float, scale: float) -> SourceMotion:
@@ -211,7 +235,7 @@ def _to_source(path: Path, joints: list[_Joint], values: np.ndarray, fps: float,
         pos = [(c, _POS[ch]) for c, ch in zip(cols, joint.channels) if ch in _POS]
         if rot:
             order = "".join(axis for _, axis in rot)
-            local[:, k] = euler_to_matrix(values[:, [c for c, _ in rot]], order, degrees=True)
+            local[:, k] = euler_intrinsic(values[:, [c for c, _ in rot]], order)
         if pos:
             if k == 0:
                 for c, axis in pos:
