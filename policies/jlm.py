@@ -170,7 +170,7 @@ def layer_forward(block: nn.TransformerEncoder, x: torch.Tensor, last_only: bool
         q_in = x
         q, k, v = F.linear(x, w, b).chunk(3, dim=-1)
     heads = lambda t: t.reshape(N, t.shape[1], H, D // H).transpose(1, 2)  # noqa: E731
-    a = attention(heads(q), heads(k), heads(v), attn.dropout if self_training(layer) else 0.0)
+    a = attention(heads(q), heads(k), heads(v), attn.dropout if layer.training else 0.0)
     a = attn.out_proj(a.transpose(1, 2).reshape(N, q_in.shape[1], D))
     h = layer.norm1(q_in + layer.dropout1(a))
     return layer.norm2(h + layer.dropout2(layer.linear2(layer.dropout(layer.activation(layer.linear1(h))))))
@@ -183,10 +183,6 @@ def attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, dropout: float)
         return F.scaled_dot_product_attention(q, k, v, dropout_p=dropout)
     w = torch.softmax((q * q.shape[-1] ** -0.5) @ k.transpose(-1, -2), dim=-1)
     return F.dropout(w, dropout, training=dropout > 0) @ v
-
-
-def self_training(module: nn.Module) -> bool:
-    return module.training and torch.is_grad_enabled()
 
 
 class AlternatingEncoder(nn.Module):
