@@ -2,7 +2,8 @@
 (goal >= 25 % of raw), and the root residual (inverse dynamics + NNLS) in frames/s (goal >= 2,000/s, one core).
 
 Uses a real CMU test clip (``cmu-sample`` test split) when the data is present, else a synthetic walk-like
-motion (said in the result)."""
+motion (said in the result). With the data, also writes ``physics_cmu_gt``: the physical metrics of every
+CMU test clip's ground truth against itself (the floor a tracker can reach), per clip and their mean."""
 
 from __future__ import annotations
 
@@ -16,6 +17,7 @@ from jlm_env.rotations import Y_UP_TO_Z_UP, axis_angle_to_matrix
 from jlm_env.skeleton import NUM_JOINTS
 
 FRAMES = 3000
+BENCH_CLIP = "02_10"
 
 
 def _motion() -> tuple[str, np.ndarray, np.ndarray, np.ndarray, float]:
@@ -24,7 +26,9 @@ def _motion() -> tuple[str, np.ndarray, np.ndarray, np.ndarray, float]:
         from jlm_env.data.dataset import load_split
 
         clips = sorted(load_split("cmu-sample", "test", progress=False, workers=1), key=len, reverse=True)
-        clip = clips[0][:FRAMES]
+        # A walk: feet on the floor in every frame, so the residual solves its NNLS on every frame (the
+        # costly case); else the longest clip.
+        clip = next((c for c in clips if c.clip_id == BENCH_CLIP), clips[0])[:FRAMES]
         return f"cmu {clip.clip_id}", clip.root_translation, clip.local_rotations, clip.offsets, clip.floor_height or 0.0
     except (ImportError, FileNotFoundError) as err:
         print(f"physics bench: no CMU data ({err}); using a synthetic motion")
@@ -39,7 +43,34 @@ def _motion() -> tuple[str, np.ndarray, np.ndarray, np.ndarray, float]:
     return "synthetic", trans, local, Replayer().offsets, 0.0
 
 
+def ground_truth_report() -> None:
+    """Physical metrics of the CMU test clips' ground truth against itself."""
+    try:
+        from jlm_env.data.dataset import load_split
+
+        clips = load_split("cmu-sample", "test", progress=False, workers=1)
+    except (ImportError, FileNotFoundError) as err:
+        print(f"physics bench: no CMU data ({err}); ground-truth report skipped")
+        return
+    from jlm_env.metrics.kinematic import mean_over_sequences
+
+    rep = Replayer()
+    rows: dict[str, dict[str, float]] = {}
+    for clip in clips:
+        rep.set_offsets(clip.offsets)
+        res = rep.replay(clip.root_translation, clip.local_rotations, clip.floor_height or 0.0, clip.fps)
+        rows[clip.clip_id] = {k: round(v, 3) for k, v in physical_metrics(res, res).items()}
+    mean = {k: round(v, 3) for k, v in mean_over_sequences(rows.values()).items()}
+    write_result("physics_cmu_gt", {"clips": len(clips), "frames": int(sum(len(c) for c in clips)),
+                                    "mean_over_clips": mean, "per_clip": rows})  # fmt: skip
+
+
 def main() -> None:
+    throughput()
+    ground_truth_report()
+
+
+def throughput() -> None:
     name, trans, rot, offsets, floor = _motion()
     rep = Replayer()
     rep.set_offsets(offsets)
@@ -59,8 +90,8 @@ def main() -> None:
         res = rep.replay(trans, rot, floor, residual=False)
         physical_metrics(res, gt)
 
-    t_raw = best_time(raw)
-    t_replay = best_time(replay_and_metrics)
+    t_raw = best_time(raw, repeat=5)
+    t_replay = best_time(replay_and_metrics, repeat=5)
     full = rep.replay(trans, rot, floor, residual=True)
     solver = rep._residual
     # Support points as the replay computes them (not timed: part of the replay above).

@@ -107,3 +107,21 @@ def test_fast_quaternions_match_scipy() -> None:
     ref = matrix_to_quat(R)
     same = np.minimum(np.abs(q - ref).max(axis=1), np.abs(q + ref).max(axis=1))  # q and -q are one rotation
     assert same.max() < 1e-12
+
+
+def test_contact_columns_are_edge_forces_and_their_moments() -> None:
+    from jlm_env.physics.residual import contact_columns, explain_wrench, pyramid_edges
+
+    pts = np.array([[0.1, 0.2, 0.0], [-0.3, 0.05, 0.01]])
+    com = np.array([0.0, 0.0, 0.9])
+    A = contact_columns(pts, com, mu=1.0, torque_length=2.0)
+    e = pyramid_edges(1.0)
+    np.testing.assert_allclose(A[:3, 5], e[1])  # point 1, edge 1
+    np.testing.assert_allclose(A[3:, 5], np.cross(pts[1] - com, e[1]) / 2.0)
+    # A wrench made of pyramid forces is explained exactly; a pull (downward force) is not at all.
+    lam = np.array([1.0, 0, 2, 0, 0, 3, 0, 0.5]) * 100
+    w = A @ lam
+    f, t = explain_wrench(w[:3], w[3:] * 2.0, pts, com, mu=1.0, torque_length=2.0)
+    np.testing.assert_allclose(np.concatenate([f, t / 2.0]), w, atol=1e-8)
+    f, t = explain_wrench(np.array([0, 0, -100.0]), np.zeros(3), pts, com)
+    np.testing.assert_allclose(f, 0.0, atol=1e-12)

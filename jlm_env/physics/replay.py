@@ -249,9 +249,12 @@ class Replayer:
         self._ext[cap, 2] = size[cap, 1]
         self._rad = np.where(box, 0.0, size[:, 0])
 
-    def _bottoms(self, xpos: np.ndarray, xmat: np.ndarray) -> np.ndarray:
-        """(..., G) exact lowest z of each humanoid geom from (..., G, 3) centres and (..., G, 9) rotations."""
+    def geom_bottoms(self, xpos: np.ndarray, xmat: np.ndarray) -> np.ndarray:
+        """(..., G) exact lowest z of each humanoid geom from (..., G, 3) centres and (..., G, 9) rotations
+        (``data.geom_xpos``/``geom_xmat`` at the columns ``geom_ids``)."""
         return xpos[..., 2] - (np.abs(xmat[..., 6:9]) * self._ext).sum(axis=-1) - self._rad
+
+    _bottoms = geom_bottoms  # (older name, used by jlm_env.envs.step_physics)
 
     def support_points(self, xpos: np.ndarray, xmat: np.ndarray) -> np.ndarray:
         """(..., K, 3) geom bottom points that can carry contact: the 8 corners of each box, the bottom of each

@@ -67,19 +67,28 @@ def pyramid_edges(mu: float = FRICTION) -> np.ndarray:
     return e / np.linalg.norm(e, axis=1, keepdims=True)
 
 
-def explain_wrench(force: np.ndarray, torque: np.ndarray, points: np.ndarray, com: np.ndarray,
-                   mu: float = FRICTION, torque_length: float = TORQUE_LENGTH) -> np.ndarray:  # fmt: skip
-    """Contact force (3,) at ``points`` (n, 3) best explaining the wrench (force (3,), torque about ``com``):
-    NNLS over the friction-pyramid edges. Returns (contact force (3,), contact torque (3,))."""
+def contact_columns(points: np.ndarray, com: np.ndarray, mu: float = FRICTION,
+                    torque_length: float = TORQUE_LENGTH) -> np.ndarray:  # fmt: skip
+    """(..., 6, 4n) wrench of a unit force along each friction-pyramid edge at each of ``points`` (..., n, 3):
+    rows = force (3), then torque about ``com`` (..., 3) divided by ``torque_length``; columns point-major."""
     edges = pyramid_edges(mu)
+    arms = points - com[..., None, :]
+    torques = np.cross(arms[..., :, None, :], edges) / torque_length  # (..., n, 4, 3)
+    forces = np.broadcast_to(edges, torques.shape)
+    cols = np.concatenate([forces, torques], axis=-1)  # (..., n, 4, 6)
+    return np.swapaxes(cols.reshape(cols.shape[:-3] + (-1, 6)), -1, -2)
+
+
+def explain_wrench(force: np.ndarray, torque: np.ndarray, points: np.ndarray, com: np.ndarray,
+                   mu: float = FRICTION, torque_length: float = TORQUE_LENGTH) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """Contact force (3,) and torque about ``com`` (3,) at ``points`` (n, 3) that best explain the wrench
+    (force (3,), torque about ``com`` (3,)): NNLS over the friction-pyramid edge forces."""
     if len(points) == 0:
         return np.zeros(3), np.zeros(3)
-    dirs = np.broadcast_to(edges, (len(points), 4, 3)).reshape(-1, 3)
-    arms = np.repeat(points - com, 4, axis=0)
-    A = np.concatenate([dirs.T, np.cross(arms, dirs).T / torque_length], axis=0)
-    b = np.concatenate([force, torque / torque_length])
-    lam, _ = nnls(A, b, maxiter=50 * A.shape[1])
-    return dirs.T @ lam, np.cross(arms, dirs).T @ lam
+    A = contact_columns(points, com, mu, torque_length)
+    lam, _ = nnls(A, np.concatenate([force, torque / torque_length]), maxiter=50 * A.shape[1])
+    w = A @ lam
+    return w[:3], w[3:] * torque_length
 
 
 class ResidualSolver:
@@ -152,9 +161,17 @@ class ResidualSolver:
         explained_f = np.zeros((T, 3))
         explained_t = np.zeros((T, 3))
         near = points[..., 2] < support_height
-        for t in np.flatnonzero(near.any(axis=1) & np.isfinite(force[:, 0])):
-            explained_f[t], explained_t[t] = explain_wrench(force[t], torque[t], points[t][near[t]], com[t],
-                                                            mu, torque_length)  # fmt: skip
+        frames = np.flatnonzero(near.any(axis=1) & np.isfinite(force[:, 0]))
+        if len(frames):
+            # Every candidate column of every solved frame at once; the loop only selects and solves.
+            A = contact_columns(points[frames], com[frames], mu, torque_length)  # (F, 6, 4K)
+            use = np.repeat(near[frames], 4, axis=1)
+            b = np.concatenate([force[frames], torque[frames] / torque_length], axis=1)
+            for i, t in enumerate(frames):
+                At = A[i][:, use[i]]
+                lam, _ = nnls(At, b[i], maxiter=50 * At.shape[1])
+                w = At @ lam
+                explained_f[t], explained_t[t] = w[:3], w[3:] * torque_length
         return ResidualResult(
             force=np.linalg.norm(force - explained_f, axis=1), torque=np.linalg.norm(torque - explained_t, axis=1),
             root_force=force, root_torque=torque, contact_force=explained_f, body_weight=self.body_weight)  # fmt: skip
