@@ -93,7 +93,7 @@ def throughput() -> None:
     t_raw = best_time(raw, repeat=5)
     t_replay = best_time(replay_and_metrics, repeat=5)
     full = rep.replay(trans, rot, floor, residual=True)
-    solver = rep._residual
+    solver = rep.residual_solver
     # Support points as the replay computes them (not timed: part of the replay above).
     xpos, xmat = np.empty((T, len(rep.geom_ids), 3)), np.empty((T, len(rep.geom_ids), 9))
     for t in range(T):

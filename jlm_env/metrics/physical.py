@@ -85,13 +85,19 @@ def _lowest_geom_motion(foot_geom_height: np.ndarray, foot_geom_xy: np.ndarray) 
     return np.stack(heights, axis=1), np.stack(disps, axis=1)
 
 
+def _per_foot_min(foot_geom_height: np.ndarray) -> np.ndarray:
+    """(T, 2) lowest foot-geom bottom of each foot."""
+    h = np.asarray(foot_geom_height, dtype=np.float64)
+    foot = np.asarray(FOOT_OF_GEOM)
+    return np.stack([h[:, foot == f].min(axis=1) for f in (0, 1)], axis=1)
+
+
 def foot_skate(foot_geom_height: np.ndarray, foot_geom_xy: np.ndarray, height: float = CONTACT_HEIGHT) -> float:
     """Mean horizontal slip (cm/frame) of the touching foot geom over steps where the foot is in floor contact
     (below ``height``) at both ends; NaN without such steps."""
-    h, disp = _lowest_geom_motion(foot_geom_height, foot_geom_xy)
-    fh = np.asarray(foot_geom_height)
-    both = np.stack([fh[:, [i for i, f in enumerate(FOOT_OF_GEOM) if f == k]].min(axis=1) for k in (0, 1)], axis=1)
-    mask = (h < height) & (both[1:] < height)
+    _, disp = _lowest_geom_motion(foot_geom_height, foot_geom_xy)
+    low = _per_foot_min(foot_geom_height) < height
+    mask = low[:-1] & low[1:]
     return float(disp[mask].mean() * CM) if mask.any() else float("nan")
 
 

@@ -18,6 +18,7 @@ import mujoco
 import numpy as np
 
 from jlm_env.paths import asset_path
+from jlm_env.physics.residual import ResidualSolver
 from jlm_env.rotations import matrix_to_quat, quat_to_matrix, rotation_between
 from jlm_env.skeleton import JOINT_NAMES, NUM_JOINTS, PARENTS
 
@@ -152,8 +153,15 @@ class Replayer:
         self._rest_geom_quat = m.geom_quat.copy()
         self._rest_geom_size = m.geom_size.copy()
         self._rest_site_pos = m.site_pos.copy()
-        self._residual = None
+        self._residual: ResidualSolver | None = None
         self._refresh_shapes()
+
+    @property
+    def residual_solver(self) -> ResidualSolver:
+        """The root-residual physics on this replayer's model (built on first use)."""
+        if self._residual is None:
+            self._residual = ResidualSolver(self.model)
+        return self._residual
 
     def _id(self, kind: mujoco.mjtObj, name: str, path: Path) -> int:
         """Id of a named model element; a clear error naming the file if it is missing."""
@@ -370,12 +378,7 @@ class Replayer:
             foot_geom_height=fg, foot_geom_xy=xpos[:, self.foot_cols, :2].copy(),
             contact_frame=frame, contact_geom=geom, contact_dist=dist, contact_pos=pos, qpos=qpos)  # fmt: skip
         if residual:
-            from jlm_env.physics.residual import ResidualSolver
-
-            if self._residual is None:
-                self._residual = ResidualSolver(self.model)
-            points = self.support_points(xpos, xmat)
-            res = self._residual.solve(qpos, points, fps)
+            res = self.residual_solver.solve(qpos, self.support_points(xpos, xmat), fps)
             result.residual_force, result.residual_torque, result.root_force = res.force, res.torque, res.root_force
         return result
 
