@@ -267,6 +267,6 @@ def test_bad_input_is_refused() -> None:
     with pytest.raises(ValueError, match="54"):
         model(torch.zeros(1, 4, 50))
     with pytest.raises(ValueError, match="temporal embedding"):
-        model.encode(torch.zeros(1, 201, 45, 64))
+        model.encode(torch.zeros(1, 201, 45, model.config.token_dim))
     with pytest.raises(ValueError, match="configuration"):
         from_config("huge")
