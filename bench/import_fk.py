@@ -51,14 +51,21 @@ def main() -> None:
     import_s = time.perf_counter() - t0 - parse_s  # convert_file parses again: subtract the extra parse
     out_frames = sum(c.num_frames for c in clips)
     fk_s = best_time(lambda: fk_and_signal(clips), repeat=3)
-    write_result("import_fk", {
-        "trials": len(files), "source_frames_120fps": src_frames, "output_frames_60fps": out_frames,
-        "parse_source_frames_per_s": round(src_frames / parse_s),
-        "import_source_frames_per_s": round(src_frames / import_s),
-        "import_s": round(import_s, 2),
-        "fk_signal_frames_per_s": round(fk_and_signal(clips) / fk_s), "fk_signal_block": BLOCK,
-        "omp_threads": os.environ.get("OMP_NUM_THREADS"), "load_average": os.getloadavg()[0],
-    })  # fmt: skip
+    write_result(
+        "import_fk",
+        {
+            "trials": len(files),
+            "source_frames_120fps": src_frames,
+            "output_frames_60fps": out_frames,
+            "parse_source_frames_per_s": round(src_frames / parse_s),
+            "import_source_frames_per_s": round(src_frames / import_s),
+            "import_s": round(import_s, 2),
+            "fk_signal_frames_per_s": round(fk_and_signal(clips) / fk_s),
+            "fk_signal_block": BLOCK,
+            "omp_threads": os.environ.get("OMP_NUM_THREADS"),
+            "load_average": os.getloadavg()[0],
+        },
+    )
 
 
 if __name__ == "__main__":

@@ -29,8 +29,15 @@ def write_body_model(path: Path, seed: int) -> Path:
     v -= (reg @ v - J)[owner]  # exact joint positions at zero betas
     kintree = np.stack([np.array(list(PARENTS) + [20] * 15 + [21] * 15), np.arange(NJ)]).astype(np.int64)
     kintree[0, 0] = 4294967295  # as in the released files
-    np.savez(path, v_template=v, shapedirs=rng.normal(0, 0.01, (V, 3, 16)), J_regressor=reg, kintree_table=kintree,
-             f=np.zeros((10, 3), dtype=np.int64), weights=np.zeros((V, NJ)))  # fmt: skip
+    np.savez(
+        path,
+        v_template=v,
+        shapedirs=rng.normal(0, 0.01, (V, 3, 16)),
+        J_regressor=reg,
+        kintree_table=kintree,
+        f=np.zeros((10, 3), dtype=np.int64),
+        weights=np.zeros((V, NJ)),
+    )
     return path
 
 
@@ -44,9 +51,14 @@ def models(tmp_path: Path) -> Path:
 
 def motion(T: int = 30, seed: int = 0) -> dict[str, np.ndarray]:
     rng = np.random.default_rng(seed)
-    return {"poses": rng.normal(0, 0.3, (T, 156)), "trans": rng.normal(0, 0.5, (T, 3)),
-            "betas": rng.normal(0, 1, 16), "gender": np.array("female"), "mocap_framerate": np.array(120.0),
-            "dmpls": np.zeros((T, 8))}  # fmt: skip
+    return {
+        "poses": rng.normal(0, 0.3, (T, 156)),
+        "trans": rng.normal(0, 0.5, (T, 3)),
+        "betas": rng.normal(0, 1, 16),
+        "gender": np.array("female"),
+        "mocap_framerate": np.array(120.0),
+        "dmpls": np.zeros((T, 8)),
+    }
 
 
 def save(tmp_path: Path, data: dict, name: str = "run_poses.npz") -> Path:
@@ -92,11 +104,22 @@ def test_paper_mode_is_male_zero_betas(tmp_path: Path, models: Path) -> None:
 
 def test_smplx_variants_and_bytes_gender(tmp_path: Path, models: Path) -> None:
     base = motion(T=12, seed=1)
-    x = {"poses": np.concatenate([base["poses"][:, :66], np.zeros((12, 99))], 1), "trans": base["trans"],
-         "betas": base["betas"][:10], "gender": np.array(b"male"), "mocap_frame_rate": np.array(60.0)}  # fmt: skip
+    x = {
+        "poses": np.concatenate([base["poses"][:, :66], np.zeros((12, 99))], 1),
+        "trans": base["trans"],
+        "betas": base["betas"][:10],
+        "gender": np.array(b"male"),
+        "mocap_frame_rate": np.array(60.0),
+    }
     a = import_amass(save(tmp_path, x, "x.npz"), body_model=models)
-    split = {"root_orient": base["poses"][:, :3], "pose_body": base["poses"][:, 3:66], "trans": base["trans"],
-             "betas": base["betas"][:10], "gender": np.array("male"), "mocap_frame_rate": np.array(60.0)}  # fmt: skip
+    split = {
+        "root_orient": base["poses"][:, :3],
+        "pose_body": base["poses"][:, 3:66],
+        "trans": base["trans"],
+        "betas": base["betas"][:10],
+        "gender": np.array("male"),
+        "mocap_frame_rate": np.array(60.0),
+    }
     b = import_amass(save(tmp_path, split, "y.npz"), body_model=models)
     assert a.fps == 60.0 and a.metadata["gender"] == "male"
     np.testing.assert_allclose(a.local_rotations, b.local_rotations)
@@ -124,8 +147,14 @@ def _drop(d: dict, key: str) -> dict:
         (lambda d: _drop(d, "poses"), r"needs key 'poses' or keys 'root_orient' \+ 'pose_body'"),
         (lambda d: {**d, "poses": d["poses"][:, :100]}, r"key 'poses' has shape \(30, 100\)"),
         (lambda d: {**d, "trans": d["trans"][:-1]}, r"key 'trans' has shape \(29, 3\), expected \(30, 3\)"),
-        (lambda d: {**d, "poses": np.where(np.arange(30)[:, None] == 7, np.nan, d["poses"])}, r"'poses' has NaN/inf at frame 7"),
-        (lambda d: {**d, "trans": np.where(np.arange(30)[:, None] == 3, np.inf, d["trans"])}, r"'trans' has NaN/inf at frame 3"),
+        (
+            lambda d: {**d, "poses": np.where(np.arange(30)[:, None] == 7, np.nan, d["poses"])},
+            r"'poses' has NaN/inf at frame 7",
+        ),
+        (
+            lambda d: {**d, "trans": np.where(np.arange(30)[:, None] == 3, np.inf, d["trans"])},
+            r"'trans' has NaN/inf at frame 3",
+        ),
         (lambda d: {**d, "poses": d["poses"][:0], "trans": d["trans"][:0]}, r"zero frames"),
         (lambda d: {**d, "gender": np.array("robot")}, r"key 'gender' is 'robot'"),
         (lambda d: {**d, "mocap_framerate": np.array(0.0)}, r"must be a positive frame rate"),

@@ -9,8 +9,14 @@ import pytest
 
 from jlm_env.data.asf_amc import find_asf, import_amc, read_amc, read_asf, read_asf_amc
 from jlm_env.data.bvh import read_bvh, trim_cgspeed
-from jlm_env.data.retarget import (CMU_BVH_MAP, MotionImportError, bone_direction_errors, cmu_asf_map, mapped_bones,
-                                   retarget)  # fmt: skip
+from jlm_env.data.retarget import (
+    CMU_BVH_MAP,
+    MotionImportError,
+    bone_direction_errors,
+    cmu_asf_map,
+    mapped_bones,
+    retarget,
+)
 from jlm_env.skeleton import JOINT_NAMES
 
 
@@ -30,7 +36,10 @@ def trial_01_01(asf_dir: Path):
 
 
 def test_shared_files_are_crlf_and_parse(asf_dir: Path) -> None:
-    assert b"\r\n" in (asf_dir / "01.asf").read_bytes()[:200] and b"\r\n" in (asf_dir / "01_01.amc").read_bytes()[:200]
+    assert (
+        b"\r\n" in (asf_dir / "01.asf").read_bytes()[:200]
+        and b"\r\n" in (asf_dir / "01_01.amc").read_bytes()[:200]
+    )
     asf = read_asf(asf_dir / "01.asf")
     assert asf.length_unit == 0.45 and asf.angle_unit == "deg" and asf.root_axis == "XYZ"
     assert asf.root_order == ["tx", "ty", "tz", "rx", "ry", "rz"]
@@ -42,7 +51,9 @@ def test_shared_files_are_crlf_and_parse(asf_dir: Path) -> None:
 
 @pytest.mark.parametrize("trial, frames", [("01_01", 2751), ("11_01", 597)])
 @pytest.mark.parametrize("spine3", ["lowerneck", "thorax"])
-def test_both_trials_import_with_exact_bone_directions(asf_dir: Path, trial: str, frames: int, spine3: str) -> None:
+def test_both_trials_import_with_exact_bone_directions(
+    asf_dir: Path, trial: str, frames: int, spine3: str
+) -> None:
     """Bones driven by one source bone are exact; the ones spanning two ASF bones (thorax + a neighbour)
     are exact only at rest and are reported, not asserted."""
     src = read_asf_amc(asf_dir / f"{trial}.amc")
@@ -54,7 +65,11 @@ def test_both_trials_import_with_exact_bone_directions(asf_dir: Path, trial: str
     single = {k: v for k, v in errors.items() if segments[k] == 1}
     assert len(single) == 15 and max(single.values()) < 1e-3
     multi = {k for k, n in segments.items() if n > 1}
-    assert multi == {"Spine2->Spine3" if spine3 == "lowerneck" else "Spine3->Neck", "L_Elbow->L_Wrist", "R_Elbow->R_Wrist"}
+    assert multi == {
+        "Spine2->Spine3" if spine3 == "lowerneck" else "Spine3->Neck",
+        "L_Elbow->L_Wrist",
+        "R_Elbow->R_Wrist",
+    }
     # The wrist twist bone (lwrist) turns about its own axis: the elbow -> wrist direction stays exact.
     assert errors["L_Elbow->L_Wrist"] < 1e-3 and errors["R_Elbow->R_Wrist"] < 1e-3
 
@@ -110,11 +125,22 @@ def test_short_amc_reads(asf_dir: Path, short_amc) -> None:
     "edit, message",
     [
         (lambda ls: ls[:-3], r"line \d+ \(frame 3\): no values for bone\(s\)"),  # truncated
-        (lambda ls: [ln.replace("lowerback", "lowback") for ln in ls], r"line 6 \(frame 1\): unknown bone 'lowback'"),
-        (lambda ls: [ln + " 1.0" if ln.startswith("ltibia ") else ln for ln in ls],
-         r"frame \d\): bone 'ltibia' has 2 values, its dof \(rx\) needs 1"),
-        (lambda ls: [ln.replace("root 9.37216", "root x9.3") for ln in ls], r"line 5 \(frame 1\): non-numeric"),
-        (lambda ls: [ln.replace("root 9.37216", "root nan") for ln in ls], r"line 5 \(frame 1\): NaN or infinite"),
+        (
+            lambda ls: [ln.replace("lowerback", "lowback") for ln in ls],
+            r"line 6 \(frame 1\): unknown bone 'lowback'",
+        ),
+        (
+            lambda ls: [ln + " 1.0" if ln.startswith("ltibia ") else ln for ln in ls],
+            r"frame \d\): bone 'ltibia' has 2 values, its dof \(rx\) needs 1",
+        ),
+        (
+            lambda ls: [ln.replace("root 9.37216", "root x9.3") for ln in ls],
+            r"line 5 \(frame 1\): non-numeric",
+        ),
+        (
+            lambda ls: [ln.replace("root 9.37216", "root nan") for ln in ls],
+            r"line 5 \(frame 1\): NaN or infinite",
+        ),
         (lambda ls: ls[:3], r"no frames"),
         (lambda ls: [("7" if ln.strip() == "2" else ln) for ln in ls], r"frame 7 follows frame 1"),
     ],

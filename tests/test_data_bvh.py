@@ -9,8 +9,14 @@ import numpy as np
 import pytest
 
 from jlm_env.data.bvh import import_bvh, read_bvh, trim_cgspeed
-from jlm_env.data.retarget import (CMU_BVH_MAP, JointMap, MotionImportError, bone_direction_errors, mapped_bones,
-                                   retarget)  # fmt: skip
+from jlm_env.data.retarget import (
+    CMU_BVH_MAP,
+    JointMap,
+    MotionImportError,
+    bone_direction_errors,
+    mapped_bones,
+    retarget,
+)
 from jlm_env.rotations import euler_to_matrix
 from jlm_env.skeleton import Skeleton
 
@@ -47,7 +53,9 @@ Frame Time: 0.01
 """
 
 
-def write(tmp_path: Path, text: str, name: str = "t.bvh", encoding: str = "utf-8", newline: str = "\n") -> Path:
+def write(
+    tmp_path: Path, text: str, name: str = "t.bvh", encoding: str = "utf-8", newline: str = "\n"
+) -> Path:
     path = tmp_path / name
     path.write_bytes(text.replace("\n", newline).encode(encoding))
     return path
@@ -63,8 +71,12 @@ def test_tiny_bvh_channels_and_positions(tmp_path: Path) -> None:
     assert src.fps == 100.0 and src.num_frames == 2
     np.testing.assert_allclose(src.root_translation[0], [1, 2, 3])  # position channels replace the offset
     np.testing.assert_allclose(src.root_translation[1], [0, 0, 0])
-    np.testing.assert_allclose(src.local_rotations[0, 0], euler_to_matrix(np.array([10, 20, 30]), "XYZ"), atol=1e-12)
-    np.testing.assert_allclose(src.local_rotations[0, 1], euler_to_matrix(np.array([40, 50, 60]), "ZXY"), atol=1e-12)
+    np.testing.assert_allclose(
+        src.local_rotations[0, 0], euler_to_matrix(np.array([10, 20, 30]), "XYZ"), atol=1e-12
+    )
+    np.testing.assert_allclose(
+        src.local_rotations[0, 1], euler_to_matrix(np.array([40, 50, 60]), "ZXY"), atol=1e-12
+    )
     np.testing.assert_allclose(src.local_rotations[0, 3], euler_to_matrix(np.array([70]), "Y"), atol=1e-12)
     assert src.translations is not None
     np.testing.assert_allclose(src.translations[0, 1], [0, 0.5, 0])  # Yposition replaced the y offset
@@ -84,12 +96,21 @@ def test_crlf_and_latin1_headers(tmp_path: Path) -> None:
         (lambda t: t[: t.index("0 0 0 0 0 0 0 0 0 0 0")], r"line 2[0-9]: truncated"),
         (lambda t: t.replace("10 1 2 3 20", "10 1 2 3"), r"line 28 \(frame 0\): 10 values.*11 channels"),
         (lambda t: t.replace("20 30 40", "20 abc 40"), r"line 28 \(frame 0\): non-numeric value 'abc'"),
-        (lambda t: t.replace("0 0 0 0 0 0 0 0 0 0 0", "0 0 nan 0 0 0 0 0 0 0 0"), r"line 29 \(frame 1\): NaN"),
+        (
+            lambda t: t.replace("0 0 0 0 0 0 0 0 0 0 0", "0 0 nan 0 0 0 0 0 0 0 0"),
+            r"line 29 \(frame 1\): NaN",
+        ),
         (lambda t: t.replace("20 30 40", "20 inf 40"), r"line 28 \(frame 0\): NaN or infinite"),
         (lambda t: t.replace("Frame Time: 0.01\n", ""), r"expected 'Frame Time:'"),
-        (lambda t: t.replace("Frame Time: 0.01", "Frame Time: "), r"line 27: missing or non-numeric frame time"),
+        (
+            lambda t: t.replace("Frame Time: 0.01", "Frame Time: "),
+            r"line 27: missing or non-numeric frame time",
+        ),
         (lambda t: t.replace("Frames: 2", "Frames: 0"), r"line 26: the file has zero frames"),
-        (lambda t: t.replace("CHANNELS 1 Yrotation", "CHANNELS 2 Yrotation"), r"line 1[0-9]: unknown channel"),
+        (
+            lambda t: t.replace("CHANNELS 1 Yrotation", "CHANNELS 2 Yrotation"),
+            r"line 1[0-9]: unknown channel",
+        ),
         (lambda t: t.replace("OFFSET 0 1 0", "OFFSET 0 x 0"), r"line 8: expected a number for OFFSET y"),
         (lambda t: t[: t.index("MOTION")], r"no MOTION section"),
         (lambda t: t.replace("JOINT Leg", "JOINT Arm"), r"line 1[0-9]: joint name 'Arm' appears twice"),

@@ -30,17 +30,31 @@ def mixed(shared_data: Path, tmp_path: Path) -> Path:
     (src / "bvh" / "broken.bvh").write_text(text[: len(text) // 2])  # truncated
     (src / "amass" / "s1").mkdir(parents=True)
     rng = np.random.default_rng(0)
-    np.savez(src / "amass" / "s1" / "walk_poses.npz", poses=rng.normal(0, 0.2, (50, 156)), trans=np.zeros((50, 3)),
-             betas=np.zeros(16), gender=np.array("male"), mocap_framerate=np.array(120.0))  # fmt: skip
+    np.savez(
+        src / "amass" / "s1" / "walk_poses.npz",
+        poses=rng.normal(0, 0.2, (50, 156)),
+        trans=np.zeros((50, 3)),
+        betas=np.zeros(16),
+        gender=np.array("male"),
+        mocap_framerate=np.array(120.0),
+    )
     np.savez(src / "amass" / "s1" / "shape.npz", betas=np.zeros(16), gender=np.array("male"))
     return src
 
 
 def test_find_files_and_clip_ids(mixed: Path) -> None:
     files = find_motion_files(mixed)
-    assert [str(f) for f in files] == ["amass/s1/walk_poses.npz", "asf/11_01.amc", "bvh/09_03.bvh", "bvh/09_08.bvh",
-                                       "bvh/broken.bvh"]  # fmt: skip
-    assert clip_id_for("amass/s1/walk_poses.npz") == "amass__s1__walk_poses" and clip_id_for("01_01.bvh") == "01_01"
+    assert [str(f) for f in files] == [
+        "amass/s1/walk_poses.npz",
+        "asf/11_01.amc",
+        "bvh/09_03.bvh",
+        "bvh/09_08.bvh",
+        "bvh/broken.bvh",
+    ]
+    assert (
+        clip_id_for("amass/s1/walk_poses.npz") == "amass__s1__walk_poses"
+        and clip_id_for("01_01.bvh") == "01_01"
+    )
 
 
 @pytest.mark.filterwarnings("ignore:.*no body model")
@@ -54,7 +68,10 @@ def test_import_folder_keeps_good_reports_bad_and_resumes(mixed: Path, tmp_path:
     assert set(index.clips) == set(report.imported)
     e = index.clips["bvh__09_03"]
     assert e["format"] == "bvh" and e["fps"] == 60.0 and e["frames"] == 64 and e["skeleton"] == "neutral"
-    assert index.clips["asf__11_01"]["frames"] == 299 and index.clips["amass__s1__walk_poses"]["format"] == "amass"
+    assert (
+        index.clips["asf__11_01"]["frames"] == 299
+        and index.clips["amass__s1__walk_poses"]["format"] == "amass"
+    )
     clip = index.load_clip("bvh__09_03")
     assert isinstance(clip, MotionClip) and clip.contacts is not None and clip.floor_height is not None
     assert index.total_frames == sum(c["frames"] for c in index.clips.values())

@@ -48,15 +48,23 @@ def _fake_amass(root: Path, files: list[str]) -> None:
     rng = np.random.default_rng(0)
     for rel in files:
         (root / rel).parent.mkdir(parents=True, exist_ok=True)
-        np.savez(root / rel, poses=rng.normal(0, 0.2, (40, 156)), trans=rng.normal(0, 0.1, (40, 3)),
-                 betas=np.zeros(16), gender=np.array("female"), mocap_framerate=np.array(120.0))  # fmt: skip
+        np.savez(
+            root / rel,
+            poses=rng.normal(0, 0.2, (40, 156)),
+            trans=rng.normal(0, 0.1, (40, 3)),
+            betas=np.zeros(16),
+            gender=np.array("female"),
+            mocap_framerate=np.array(120.0),
+        )
 
 
 @pytest.mark.filterwarnings("ignore:.*no body model")
 def test_amass_protocols_on_a_fake_amass_tree(tmp_path: Path) -> None:
-    subsets = {"CMU": ["CMU/01/01_01_poses.npz", "CMU/01/01_02_poses.npz"],
-               "BioMotionLab_NTroje": ["BioMotionLab_NTroje/rub001/0001_poses.npz"],
-               "MPI_HDM05": ["MPI_HDM05/bk/HDM_bk_01_poses.npz", "MPI_HDM05/bk/HDM_bk_02_poses.npz"]}  # fmt: skip
+    subsets = {
+        "CMU": ["CMU/01/01_01_poses.npz", "CMU/01/01_02_poses.npz"],
+        "BioMotionLab_NTroje": ["BioMotionLab_NTroje/rub001/0001_poses.npz"],
+        "MPI_HDM05": ["MPI_HDM05/bk/HDM_bk_01_poses.npz", "MPI_HDM05/bk/HDM_bk_02_poses.npz"],
+    }
     root, splits = tmp_path / "amass", tmp_path / "splits"
     _fake_amass(root, [f for fs in subsets.values() for f in fs])
     for s, fs in subsets.items():
@@ -65,22 +73,33 @@ def test_amass_protocols_on_a_fake_amass_tree(tmp_path: Path) -> None:
         (splits / s / "train_split.txt").write_text("\n".join(fs[1:]) + "\n")
     p1 = get_protocol("amass-p1", splits)
     assert p1.test == tuple(fs[0] for fs in subsets.values()) and len(p1.train) == 2
-    test = load_split("amass-p1", "test", data_dir=root, splits_dir=splits, cache=tmp_path / "c1", progress=False)
-    assert [c.clip_id for c in test] == ["CMU__01__01_01_poses", "BioMotionLab_NTroje__rub001__0001_poses",
-                                         "MPI_HDM05__bk__HDM_bk_01_poses"]  # fmt: skip
+    test = load_split(
+        "amass-p1", "test", data_dir=root, splits_dir=splits, cache=tmp_path / "c1", progress=False
+    )
+    assert [c.clip_id for c in test] == [
+        "CMU__01__01_01_poses",
+        "BioMotionLab_NTroje__rub001__0001_poses",
+        "MPI_HDM05__bk__HDM_bk_01_poses",
+    ]
     assert all(c.fps == 60.0 and c.num_frames == 20 and c.metadata["paper_mode"] for c in test)
     np.testing.assert_allclose(test[0].offsets, Skeleton.smpl("male").offsets)  # paper mode: male, zero betas
     held = load_split("amass-p2-hdm05", "test", data_dir=root, cache=tmp_path / "c2", progress=False)
-    assert sorted(c.clip_id for c in held) == ["MPI_HDM05__bk__HDM_bk_01_poses", "MPI_HDM05__bk__HDM_bk_02_poses"]
-    train = load_split("amass-p2-hdm05", "train", data_dir=root, cache=tmp_path / "c2", progress=False,
-                       paper_mode=False)  # fmt: skip
+    assert sorted(c.clip_id for c in held) == [
+        "MPI_HDM05__bk__HDM_bk_01_poses",
+        "MPI_HDM05__bk__HDM_bk_02_poses",
+    ]
+    train = load_split(
+        "amass-p2-hdm05", "train", data_dir=root, cache=tmp_path / "c2", progress=False, paper_mode=False
+    )
     assert len(train) == 3 and not train[0].metadata["paper_mode"]
     np.testing.assert_allclose(train[0].offsets, Skeleton.smpl("female").offsets)
     with pytest.raises(FileNotFoundError, match=r"subset folder\(s\) \['HumanEva', 'Transitions_mocap'\]"):
         load_split("amass-p3", "test", data_dir=root, cache=tmp_path / "c3", progress=False)
     (splits / "CMU" / "test_split.txt").write_text("CMU/99/missing_poses.npz\n")
     with pytest.raises(FileNotFoundError, match=r"1 file\(s\) missing, e.g. .*missing_poses.npz"):
-        load_split("amass-p1", "test", data_dir=root, splits_dir=splits, cache=tmp_path / "c4", progress=False)
+        load_split(
+            "amass-p1", "test", data_dir=root, splits_dir=splits, cache=tmp_path / "c4", progress=False
+        )
 
 
 def test_amass_p1_default_split_files(shared_data) -> None:

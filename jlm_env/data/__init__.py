@@ -8,5 +8,17 @@ from jlm_env.data.dataset import DatasetIndex, ImportOptions, ImportReport, impo
 from jlm_env.data.protocols import Protocol, get_protocol
 from jlm_env.data.retarget import JointMap, MotionImportError
 
-__all__ = ["DatasetIndex", "ImportOptions", "ImportReport", "JointMap", "MotionImportError", "Protocol",
-           "get_protocol", "import_amass", "import_amc", "import_bvh", "import_folder", "load_split"]  # fmt: skip
+__all__ = [
+    "DatasetIndex",
+    "ImportOptions",
+    "ImportReport",
+    "JointMap",
+    "MotionImportError",
+    "Protocol",
+    "get_protocol",
+    "import_amass",
+    "import_amc",
+    "import_bvh",
+    "import_folder",
+    "load_split",
+]

@@ -55,20 +55,28 @@ class BodyModel:
         z = _load_npz(path, "body model")
         missing = [k for k in BODY_MODEL_KEYS if k not in z]
         if missing:
-            raise MotionImportError(f"{path}: body model lacks key(s) {missing} (needs {', '.join(BODY_MODEL_KEYS)})")
+            raise MotionImportError(
+                f"{path}: body model lacks key(s) {missing} (needs {', '.join(BODY_MODEL_KEYS)})"
+            )
         v, sd, jr, kt = (np.asarray(z[k]) for k in BODY_MODEL_KEYS)
         V = v.shape[0] if v.ndim == 2 else -1
-        checks = [("v_template", v.ndim == 2 and v.shape[1] == 3, "(V, 3)"),
-                  ("shapedirs", sd.ndim == 3 and sd.shape[:2] == (V, 3), f"({V}, 3, B)"),
-                  ("J_regressor", jr.ndim == 2 and jr.shape[1] == V and jr.shape[0] >= NUM_JOINTS, f"(J>=22, {V})"),
-                  ("kintree_table", kt.ndim == 2 and kt.shape[0] == 2 and kt.shape[1] == jr.shape[0], "(2, J)")]  # fmt: skip
+        checks = [
+            ("v_template", v.ndim == 2 and v.shape[1] == 3, "(V, 3)"),
+            ("shapedirs", sd.ndim == 3 and sd.shape[:2] == (V, 3), f"({V}, 3, B)"),
+            ("J_regressor", jr.ndim == 2 and jr.shape[1] == V and jr.shape[0] >= NUM_JOINTS, f"(J>=22, {V})"),
+            ("kintree_table", kt.ndim == 2 and kt.shape[0] == 2 and kt.shape[1] == jr.shape[0], "(2, J)"),
+        ]
         for key, ok, want in checks:
             if not ok:
-                raise MotionImportError(f"{path}: body model key {key!r} has shape {z[key].shape}, expected {want}")
+                raise MotionImportError(
+                    f"{path}: body model key {key!r} has shape {z[key].shape}, expected {want}"
+                )
         parents = kt[0].astype(np.int64)
         parents[0] = -1
         if tuple(int(p) for p in parents[:NUM_JOINTS]) != PARENTS:
-            raise MotionImportError(f"{path}: kintree_table parents {parents[:NUM_JOINTS].tolist()} are not SMPL's")
+            raise MotionImportError(
+                f"{path}: kintree_table parents {parents[:NUM_JOINTS].tolist()} are not SMPL's"
+            )
         return cls(path, v.astype(np.float64), sd.astype(np.float64), jr.astype(np.float64), parents)
 
     def rest_joints(self, betas: np.ndarray | None = None) -> np.ndarray:
@@ -88,23 +96,32 @@ class BodyModel:
 
 def find_body_model(folder: str | Path, gender: str) -> Path:
     """The model file of ``gender`` in ``folder`` (or ``folder`` itself if it is a file). Layouts tried:
-    ``<gender>/model.npz`` (AMASS smplh), ``SMPLH_<GENDER>.npz``, ``SMPLX_<GENDER>.npz``, ``SMPL_<GENDER>.npz``."""
+    ``<gender>/model.npz`` (AMASS smplh), ``SMPLH_<GENDER>.npz``, ``SMPLX_<GENDER>.npz``,
+    ``SMPL_<GENDER>.npz``."""
     folder = Path(folder)
     if folder.is_file():
         return folder
-    cands = [folder / gender / "model.npz"] + [folder / f"{p}_{g}.npz" for p in ("SMPLH", "SMPLX", "SMPL", "smplh",
-                                               "smplx", "smpl") for g in (gender.upper(), gender)]  # fmt: skip
+    cands = [folder / gender / "model.npz"] + [
+        folder / f"{p}_{g}.npz"
+        for p in ("SMPLH", "SMPLX", "SMPL", "smplh", "smplx", "smpl")
+        for g in (gender.upper(), gender)
+    ]
     for c in cands:
         if c.is_file():
             return c
-    raise FileNotFoundError(f"{folder}: no {gender} body model (looked for {', '.join(str(c.relative_to(folder)) for c in cands[:4])}, ...)")
+    raise FileNotFoundError(
+        f"{folder}: no {gender} body model (looked for "
+        f"{', '.join(str(c.relative_to(folder)) for c in cands[:4])}, ...)"
+    )
 
 
 def _pose_arrays(path: Path, z: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray, float]:
     """(T, 22, 3) axis-angle, (T, 3) trans and the frame rate, from either AMASS variant."""
     fps_key = next((k for k in ("mocap_framerate", "mocap_frame_rate") if k in z), None)
     if fps_key is None:
-        raise MotionImportError(f"{path}: no frame rate (key 'mocap_framerate' or 'mocap_frame_rate'); keys: {sorted(z)}")
+        raise MotionImportError(
+            f"{path}: no frame rate (key 'mocap_framerate' or 'mocap_frame_rate'); keys: {sorted(z)}"
+        )
     try:
         fps = float(z[fps_key])
     except (TypeError, ValueError):
@@ -117,22 +134,30 @@ def _pose_arrays(path: Path, z: dict[str, np.ndarray]) -> tuple[np.ndarray, np.n
     if "poses" in z:
         poses = np.asarray(z["poses"], dtype=np.float64)
         if poses.ndim != 2 or poses.shape[1] not in (66, 72, 156, 159, 165):
-            raise MotionImportError(f"{path}: key 'poses' has shape {poses.shape}, expected (T, 156) SMPL+H or (T, 165) SMPL-X")
+            raise MotionImportError(
+                f"{path}: key 'poses' has shape {poses.shape}, expected (T, 156) SMPL+H or (T, 165) SMPL-X"
+            )
         body = poses[:, : 3 * NUM_JOINTS]
     elif "root_orient" in z and "pose_body" in z:
         ro, pb = np.asarray(z["root_orient"], np.float64), np.asarray(z["pose_body"], np.float64)
         if ro.ndim != 2 or ro.shape[1] != 3:
             raise MotionImportError(f"{path}: key 'root_orient' has shape {ro.shape}, expected (T, 3)")
         if pb.ndim != 2 or pb.shape[1] not in (63, 69) or pb.shape[0] != ro.shape[0]:
-            raise MotionImportError(f"{path}: key 'pose_body' has shape {pb.shape}, expected ({ro.shape[0]}, 63)")
+            raise MotionImportError(
+                f"{path}: key 'pose_body' has shape {pb.shape}, expected ({ro.shape[0]}, 63)"
+            )
         body = np.concatenate([ro, pb[:, :63]], axis=1)
     else:
-        raise MotionImportError(f"{path}: no pose: needs key 'poses' or keys 'root_orient' + 'pose_body' (keys: {sorted(z)})")
+        raise MotionImportError(
+            f"{path}: no pose: needs key 'poses' or keys 'root_orient' + 'pose_body' (keys: {sorted(z)})"
+        )
     T = body.shape[0]
     if T == 0:
         raise MotionImportError(f"{path}: key 'poses' has zero frames")
     if trans.shape != (T, 3):
-        raise MotionImportError(f"{path}: key 'trans' has shape {trans.shape}, expected ({T}, 3) to match the poses")
+        raise MotionImportError(
+            f"{path}: key 'trans' has shape {trans.shape}, expected ({T}, 3) to match the poses"
+        )
     for key, arr in (("poses", body), ("trans", trans)):
         bad = ~np.isfinite(arr).all(axis=1)
         if bad.any():
@@ -141,8 +166,11 @@ def _pose_arrays(path: Path, z: dict[str, np.ndarray]) -> tuple[np.ndarray, np.n
 
 
 def import_amass(
-    path: str | Path, body_model: str | Path | None = None, paper_mode: bool = False, clip_id: str | None = None,
-) -> MotionClip:  # fmt: skip
+    path: str | Path,
+    body_model: str | Path | None = None,
+    paper_mode: bool = False,
+    clip_id: str | None = None,
+) -> MotionClip:
     """Read an AMASS motion file.
 
     Args:
@@ -162,13 +190,20 @@ def import_amass(
     meta: dict[str, Any] = {"format": "amass", "gender": gender, "paper_mode": paper_mode, "source_fps": fps}
     if body_model is not None:
         model_path = find_body_model(body_model, model_gender)
-        skel = BodyModel.load(model_path).skeleton(model_betas, name=f"{model_gender}{'' if paper_mode else '+betas'}")
+        skel = BodyModel.load(model_path).skeleton(
+            model_betas, name=f"{model_gender}{'' if paper_mode else '+betas'}"
+        )
         meta.update(skeleton=skel.name, body_model=str(model_path))
     else:
-        warnings.warn(f"{path}: no body model given: using the mean-shape {model_gender} SMPL table skeleton "
-                      "(betas ignored); pass body_model= / --body-model for the true shape", stacklevel=2)  # fmt: skip
+        warnings.warn(
+            f"{path}: no body model given: using the mean-shape {model_gender} SMPL table skeleton "
+            "(betas ignored); pass body_model= / --body-model for the true shape",
+            stacklevel=2,
+        )
         skel = Skeleton.smpl(model_gender)
         meta.update(skeleton=skel.name, body_model=None)
     local = axis_angle_to_matrix(aa)
     pelvis = trans + skel.offsets[0]
-    return MotionClip(fps, pelvis, local, skel.offsets, clip_id=clip_id or path.stem, source=str(path), metadata=meta)
+    return MotionClip(
+        fps, pelvis, local, skel.offsets, clip_id=clip_id or path.stem, source=str(path), metadata=meta
+    )

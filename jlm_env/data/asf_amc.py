@@ -89,8 +89,12 @@ def read_asf(path: str | Path) -> AsfSkeleton:
     path = Path(path)
     lines = read_text(path)
     units = {"length": 1.0, "angle": "deg", "mass": 1.0}
-    root: dict[str, object] = {"order": ["tx", "ty", "tz", "rx", "ry", "rz"], "axis": "XYZ",
-                               "position": np.zeros(3), "orientation": np.zeros(3)}  # fmt: skip
+    root: dict[str, object] = {
+        "order": ["tx", "ty", "tz", "rx", "ry", "rz"],
+        "axis": "XYZ",
+        "position": np.zeros(3),
+        "orientation": np.zeros(3),
+    }
     bones: dict[str, AsfBone] = {}
     children: dict[str, list[str]] = {}
     name = path.stem
@@ -108,7 +112,16 @@ def read_asf(path: str | Path) -> AsfSkeleton:
             section = key[1:]
             if section == "name" and len(parts) > 1:
                 name = parts[1]
-            elif section not in ("version", "name", "units", "documentation", "root", "bonedata", "hierarchy", "skin"):
+            elif section not in (
+                "version",
+                "name",
+                "units",
+                "documentation",
+                "root",
+                "bonedata",
+                "hierarchy",
+                "skin",
+            ):
                 raise MotionImportError(f"{path}: line {i}: unknown ASF section {parts[0]!r}")
             continue
         if section == "units":
@@ -116,7 +129,9 @@ def read_asf(path: str | Path) -> AsfSkeleton:
                 raise MotionImportError(f"{path}: line {i}: expected 'key value' in :units, got {text!r}")
             if key == "angle":
                 if parts[1].lower() not in ("deg", "rad"):
-                    raise MotionImportError(f"{path}: line {i}: angle unit must be deg or rad, got {parts[1]!r}")
+                    raise MotionImportError(
+                        f"{path}: line {i}: angle unit must be deg or rad, got {parts[1]!r}"
+                    )
                 units["angle"] = parts[1].lower()
             else:
                 value = float(_floats(path, i, parts[1:], f"units {key}")[0])
@@ -133,7 +148,9 @@ def read_asf(path: str | Path) -> AsfSkeleton:
             elif key == "axis":
                 axis = parts[1].upper() if len(parts) > 1 else ""
                 if sorted(axis) != ["X", "Y", "Z"]:
-                    raise MotionImportError(f"{path}: line {i}: root axis must be an order of XYZ, got {axis!r}")
+                    raise MotionImportError(
+                        f"{path}: line {i}: root axis must be an order of XYZ, got {axis!r}"
+                    )
                 root["axis"] = axis
             elif key in ("position", "orientation"):
                 if len(parts) != 4:
@@ -148,9 +165,16 @@ def read_asf(path: str | Path) -> AsfSkeleton:
                 for need in ("name", "direction", "length", "axis"):
                     if need not in bone:
                         raise MotionImportError(f"{path}: line {bone['line']}: bone block lacks '{need}'")
-                b = AsfBone(name=bone["name"], direction=bone["direction"], length=bone["length"],  # type: ignore[arg-type]
-                            axis=bone["axis"], axis_order=bone["axis_order"], dof=bone["dof"],  # type: ignore[arg-type]
-                            limits=bone["limits"], line=int(bone["line"]))  # type: ignore[arg-type]
+                b = AsfBone(
+                    name=bone["name"],
+                    direction=bone["direction"],
+                    length=bone["length"],  # type: ignore[arg-type]
+                    axis=bone["axis"],
+                    axis_order=bone["axis_order"],
+                    dof=bone["dof"],  # type: ignore[arg-type]
+                    limits=bone["limits"],
+                    line=int(bone["line"]),
+                )  # type: ignore[arg-type]
                 if b.name in bones or b.name == "root":
                     raise MotionImportError(f"{path}: line {b.line}: bone name {b.name!r} appears twice")
                 n = float(np.linalg.norm(b.direction))
@@ -180,15 +204,19 @@ def read_asf(path: str | Path) -> AsfSkeleton:
                 dof = [p.lower() for p in parts[1:]]
                 bad = [d for d in dof if d not in _ALL_DOFS]
                 if bad:
-                    raise MotionImportError(f"{path}: line {i}: unknown dof {bad} (expected {', '.join(_ALL_DOFS)})")
+                    raise MotionImportError(
+                        f"{path}: line {i}: unknown dof {bad} (expected {', '.join(_ALL_DOFS)})"
+                    )
                 bone["dof"] = dof
             elif key == "limits" or (last_key in ("limits", "(") and text.startswith("(")):
-                body = text[len("limits"):] if key == "limits" else text
+                body = text[len("limits") :] if key == "limits" else text
                 nums = body.replace("(", " ").replace(")", " ").split()
                 try:
                     lo, hi = (float(x) for x in nums)
                 except ValueError:
-                    raise MotionImportError(f"{path}: line {i}: limits must be '(low high)', got {text!r}") from None
+                    raise MotionImportError(
+                        f"{path}: line {i}: limits must be '(low high)', got {text!r}"
+                    ) from None
                 bone["limits"].append((lo, hi))  # type: ignore[union-attr]
                 key = "limits"
             elif key in ("bodymass", "cofmass"):
@@ -211,9 +239,18 @@ def read_asf(path: str | Path) -> AsfSkeleton:
         raise MotionImportError(f"{path}: line {len(lines)}: file ends inside a bone block (truncated?)")
     if not bones:
         raise MotionImportError(f"{path}: no :bonedata bones (not an ASF file?)")
-    asf = AsfSkeleton(path, name, float(units["length"]), str(units["angle"]), list(root["order"]),  # type: ignore[arg-type]
-                      str(root["axis"]), np.asarray(root["position"]), np.asarray(root["orientation"]), bones,
-                      children)  # fmt: skip
+    asf = AsfSkeleton(
+        path,
+        name,
+        float(units["length"]),
+        str(units["angle"]),
+        list(root["order"]),  # type: ignore[arg-type]
+        str(root["axis"]),
+        np.asarray(root["position"]),
+        np.asarray(root["orientation"]),
+        bones,
+        children,
+    )
     reached = set(asf.order())
     lost = [b for b in bones if b not in reached]
     if lost:
@@ -245,8 +282,10 @@ def read_amc(path: str | Path, asf: AsfSkeleton) -> AmcMotion:
     def close_frame() -> None:
         missing = [n for n in rows if n not in current]
         if missing:
-            raise MotionImportError(f"{path}: line {frame_line} (frame {frames[-1]}): no values for bone(s) "
-                                    f"{missing[:5]}{' ...' if len(missing) > 5 else ''} (truncated file?)")  # fmt: skip
+            raise MotionImportError(
+                f"{path}: line {frame_line} (frame {frames[-1]}): no values for bone(s) "
+                f"{missing[:5]}{' ...' if len(missing) > 5 else ''} (truncated file?)"
+            )
 
     for i, raw in enumerate(lines, start=1):
         text = raw.strip()
@@ -274,18 +313,26 @@ def read_amc(path: str | Path, asf: AsfSkeleton) -> AmcMotion:
             raise MotionImportError(f"{path}: line {i}: values before the first frame number: {text[:40]!r}")
         bone = parts[0]
         if bone not in dofs:
-            raise MotionImportError(f"{path}: line {i} (frame {frames[-1]}): unknown bone {bone!r} (not in {asf.path.name})")
+            raise MotionImportError(
+                f"{path}: line {i} (frame {frames[-1]}): unknown bone {bone!r} (not in {asf.path.name})"
+            )
         if bone in current:
             raise MotionImportError(f"{path}: line {i} (frame {frames[-1]}): bone {bone!r} given twice")
         if len(parts) - 1 != len(dofs[bone]):
-            raise MotionImportError(f"{path}: line {i} (frame {frames[-1]}): bone {bone!r} has {len(parts) - 1} "
-                                    f"values, its dof ({' '.join(dofs[bone]) or 'none'}) needs {len(dofs[bone])}")  # fmt: skip
+            raise MotionImportError(
+                f"{path}: line {i} (frame {frames[-1]}): bone {bone!r} has {len(parts) - 1} "
+                f"values, its dof ({' '.join(dofs[bone]) or 'none'}) needs {len(dofs[bone])}"
+            )
         try:
             vals = [float(p) for p in parts[1:]]
         except ValueError:
-            raise MotionImportError(f"{path}: line {i} (frame {frames[-1]}): non-numeric value in {text!r}") from None
+            raise MotionImportError(
+                f"{path}: line {i} (frame {frames[-1]}): non-numeric value in {text!r}"
+            ) from None
         if not all(math.isfinite(v) for v in vals):
-            raise MotionImportError(f"{path}: line {i} (frame {frames[-1]}): NaN or infinite value for bone {bone!r}")
+            raise MotionImportError(
+                f"{path}: line {i} (frame {frames[-1]}): NaN or infinite value for bone {bone!r}"
+            )
         current[bone] = i
         if bone in rows:
             rows[bone].append(vals)
@@ -306,7 +353,9 @@ def _axis_matrix(xyz: np.ndarray, order: str, unit: str) -> np.ndarray:
     return _euler(np.asarray(xyz)[None, ["XYZ".index(a) for a in order]], order, unit)[0]
 
 
-def to_source(asf: AsfSkeleton, amc: AmcMotion, fps: float = 120.0, scale: float | None = None) -> SourceMotion:
+def to_source(
+    asf: AsfSkeleton, amc: AmcMotion, fps: float = 120.0, scale: float | None = None
+) -> SourceMotion:
     """ASF + AMC -> :class:`SourceMotion` (joints = bone starts, plus one end site per leaf bone)."""
     order = asf.order()
     parent_of = {c: p for p, cs in asf.children.items() for c in cs}
@@ -314,9 +363,11 @@ def to_source(asf: AsfSkeleton, amc: AmcMotion, fps: float = 120.0, scale: float
     F = amc.frame_numbers.size
     parents = [-1] + [names.index(parent_of[n]) for n in names[1:]]
     offsets = [np.zeros(3)] + [
-        np.zeros(3) if parent_of[n] == "root" else asf.bones[parent_of[n]].length * asf.bones[parent_of[n]].direction
+        np.zeros(3)
+        if parent_of[n] == "root"
+        else asf.bones[parent_of[n]].length * asf.bones[parent_of[n]].direction
         for n in names[1:]
-    ]  # fmt: skip
+    ]
     local = np.broadcast_to(np.eye(3), (F, len(names), 3, 3)).copy()
     # Root: translation channels replace the rest position; rotation C M C^-1 with C from the orientation.
     root_vals = amc.values.get("root", np.zeros((F, 0)))
@@ -350,15 +401,23 @@ def to_source(asf: AsfSkeleton, amc: AmcMotion, fps: float = 120.0, scale: float
     if J > local.shape[1]:
         local = np.concatenate([local, np.broadcast_to(np.eye(3), (F, J - local.shape[1], 3, 3))], axis=1)
     return SourceMotion(
-        names=names, parents=tuple(parents), offsets=np.stack(offsets), local_rotations=local,
-        root_translation=trans, fps=float(fps), source=str(amc.path), end_sites={n for n in names if n.endswith("_End")},
+        names=names,
+        parents=tuple(parents),
+        offsets=np.stack(offsets),
+        local_rotations=local,
+        root_translation=trans,
+        fps=float(fps),
+        source=str(amc.path),
+        end_sites={n for n in names if n.endswith("_End")},
         unit_scale=scale if scale is not None else asf.metres_per_unit,
-        metadata={"format": "asf-amc", "asf": str(asf.path)})  # fmt: skip
+        metadata={"format": "asf-amc", "asf": str(asf.path)},
+    )
 
 
 def find_asf(amc_path: str | Path) -> Path:
     """The skeleton of an AMC file: the .asf in its folder whose name starts the AMC name (longest wins:
-    ``01_01.amc`` -> ``01.asf``, ``HDM_bd_01-01_01_120.amc`` -> ``HDM_bd.asf``), else the folder's only .asf."""
+    ``01_01.amc`` -> ``01.asf``, ``HDM_bd_01-01_01_120.amc`` -> ``HDM_bd.asf``), else the folder's
+    only .asf."""
     amc_path = Path(amc_path)
     asfs = sorted(p for p in amc_path.parent.iterdir() if p.suffix.lower() == ".asf")
     match = [p for p in asfs if amc_path.stem.lower().startswith(p.stem.lower())]
@@ -366,24 +425,38 @@ def find_asf(amc_path: str | Path) -> Path:
         return max(match, key=lambda p: len(p.stem))
     if len(asfs) == 1:
         return asfs[0]
-    raise MotionImportError(f"{amc_path}: cannot tell which ASF skeleton it uses ({len(asfs)} .asf files in "
-                            f"{amc_path.parent}, none named as a prefix of {amc_path.name}); pass asf=")  # fmt: skip
+    raise MotionImportError(
+        f"{amc_path}: cannot tell which ASF skeleton it uses ({len(asfs)} .asf files in "
+        f"{amc_path.parent}, none named as a prefix of {amc_path.name}); pass asf="
+    )
 
 
-def read_asf_amc(amc_path: str | Path, asf: str | Path | AsfSkeleton | None = None, fps: float = 120.0,
-                 scale: float | None = None) -> SourceMotion:  # fmt: skip
+def read_asf_amc(
+    amc_path: str | Path,
+    asf: str | Path | AsfSkeleton | None = None,
+    fps: float = 120.0,
+    scale: float | None = None,
+) -> SourceMotion:
     """Parse an AMC file (and its ASF, found by :func:`find_asf` when not given) into a SourceMotion."""
     if not (isinstance(fps, (int, float)) and math.isfinite(fps) and fps > 0):
-        raise MotionImportError(f"{amc_path}: AMC files store no frame rate; fps must be a positive number, got {fps!r}")
+        raise MotionImportError(
+            f"{amc_path}: AMC files store no frame rate; fps must be a positive number, got {fps!r}"
+        )
     skel = asf if isinstance(asf, AsfSkeleton) else read_asf(asf if asf is not None else find_asf(amc_path))
     return to_source(skel, read_amc(amc_path, skel), fps, scale)
 
 
 def import_amc(
-    amc_path: str | Path, asf: str | Path | AsfSkeleton | None = None, *, joint_map: JointMap | None = None,
-    skeleton: Skeleton | None = None, fps: float = 120.0, spine3: str = "lowerneck", scale: float | None = None,
+    amc_path: str | Path,
+    asf: str | Path | AsfSkeleton | None = None,
+    *,
+    joint_map: JointMap | None = None,
+    skeleton: Skeleton | None = None,
+    fps: float = 120.0,
+    spine3: str = "lowerneck",
+    scale: float | None = None,
     clip_id: str | None = None,
-) -> MotionClip:  # fmt: skip
+) -> MotionClip:
     """Read an ASF/AMC trial and retarget it onto SMPL-22 (default: the CMU ASF map with ``spine3``)."""
     src = read_asf_amc(amc_path, asf, fps, scale)
     return retarget(src, joint_map or cmu_asf_map(spine3), skeleton, clip_id=clip_id or Path(amc_path).stem)

@@ -61,7 +61,9 @@ def _parse_hierarchy(path: Path, toks: list[tuple[str, int]]) -> list[_Joint]:
         try:
             value = float(tok)
         except ValueError:
-            raise MotionImportError(f"{path}: line {line}: expected a number for {what}, got {tok!r}") from None
+            raise MotionImportError(
+                f"{path}: line {line}: expected a number for {what}, got {tok!r}"
+            ) from None
         if not math.isfinite(value):
             raise MotionImportError(f"{path}: line {line}: {what} is not finite ({tok})")
         return value
@@ -71,7 +73,9 @@ def _parse_hierarchy(path: Path, toks: list[tuple[str, int]]) -> list[_Joint]:
         key = tok.upper()
         if key in ("ROOT", "JOINT"):
             if (key == "ROOT") != (not stack):
-                raise MotionImportError(f"{path}: line {line}: {tok} {'outside' if key == 'JOINT' else 'inside'} a joint")
+                raise MotionImportError(
+                    f"{path}: line {line}: {tok} {'outside' if key == 'JOINT' else 'inside'} a joint"
+                )
             name, _ = take("a joint name")
             if any(j.name == name for j in joints):
                 raise MotionImportError(f"{path}: line {line}: joint name {name!r} appears twice")
@@ -105,18 +109,24 @@ def _parse_hierarchy(path: Path, toks: list[tuple[str, int]]) -> list[_Joint]:
                 raise MotionImportError(f"{path}: line {line}: CHANNELS outside a joint")
             count_tok, _ = take("a channel count")
             if not count_tok.isdigit():
-                raise MotionImportError(f"{path}: line {line}: CHANNELS count must be an integer, got {count_tok!r}")
+                raise MotionImportError(
+                    f"{path}: line {line}: CHANNELS count must be an integer, got {count_tok!r}"
+                )
             names = [take("a channel name")[0] for _ in range(int(count_tok))]
             bad = [c for c in names if c.lower() not in _ROT and c.lower() not in _POS]
             if bad:
-                raise MotionImportError(f"{path}: line {line}: unknown channel(s) {bad} (CHANNELS says {count_tok}; "
-                                        "is the count right?)")  # fmt: skip
+                raise MotionImportError(
+                    f"{path}: line {line}: unknown channel(s) {bad} (CHANNELS says {count_tok}; "
+                    "is the count right?)"
+                )
             joints[stack[-1]].channels = [c.lower() for c in names]
             continue
         else:
             raise MotionImportError(f"{path}: line {line}: unexpected {tok!r} in HIERARCHY")
     if stack:
-        raise MotionImportError(f"{path}: HIERARCHY ends with {len(stack)} unclosed '{{' (joint {joints[stack[-1]].name!r})")
+        raise MotionImportError(
+            f"{path}: HIERARCHY ends with {len(stack)} unclosed '{{' (joint {joints[stack[-1]].name!r})"
+        )
     if not joints:
         raise MotionImportError(f"{path}: HIERARCHY has no ROOT joint")
     return joints
@@ -146,7 +156,9 @@ def read_bvh(path: str | Path, scale: float = CGSPEED_SCALE) -> SourceMotion:
     try:
         frame_time = float(time_txt)
     except ValueError:
-        raise MotionImportError(f"{path}: line {m + 3}: missing or non-numeric frame time {time_txt!r}") from None
+        raise MotionImportError(
+            f"{path}: line {m + 3}: missing or non-numeric frame time {time_txt!r}"
+        ) from None
     if not (math.isfinite(frame_time) and frame_time > 0):
         raise MotionImportError(f"{path}: line {m + 3}: frame time must be positive, got {time_txt!r}")
     num_frames = int(frames_txt)
@@ -157,11 +169,15 @@ def read_bvh(path: str | Path, scale: float = CGSPEED_SCALE) -> SourceMotion:
     while data_lines and not data_lines[-1].strip():
         data_lines.pop()
     if len(data_lines) < num_frames:
-        raise MotionImportError(f"{path}: line {first + len(data_lines)}: truncated: Frames: says {num_frames}, "
-                                f"the file has {len(data_lines)} frame lines")  # fmt: skip
+        raise MotionImportError(
+            f"{path}: line {first + len(data_lines)}: truncated: Frames: says {num_frames}, "
+            f"the file has {len(data_lines)} frame lines"
+        )
     if len(data_lines) > num_frames:
-        raise MotionImportError(f"{path}: line {first + num_frames + 1}: {len(data_lines) - num_frames} lines "
-                                f"after the {num_frames} frames that Frames: announces")  # fmt: skip
+        raise MotionImportError(
+            f"{path}: line {first + num_frames + 1}: {len(data_lines) - num_frames} lines "
+            f"after the {num_frames} frames that Frames: announces"
+        )
     num_channels = sum(len(j.channels) for j in joints)
     values = _parse_frames(path, data_lines, first + 1, num_channels)
     fps = 1.0 / frame_time
@@ -181,14 +197,20 @@ def _parse_frames(path: Path, data_lines: list[str], first_line: int, num_channe
         for k, ln in enumerate(data_lines):
             parts = ln.split()
             if len(parts) != num_channels:
-                raise MotionImportError(f"{path}: line {first_line + k} (frame {k}): {len(parts)} values, the "
-                                        f"HIERARCHY declares {num_channels} channels")  # fmt: skip
+                raise MotionImportError(
+                    f"{path}: line {first_line + k} (frame {k}): {len(parts)} values, the "
+                    f"HIERARCHY declares {num_channels} channels"
+                )
             for p in parts:
                 try:
                     float(p)
                 except ValueError:
-                    raise MotionImportError(f"{path}: line {first_line + k} (frame {k}): non-numeric value {p!r}") from None
-        raise MotionImportError(f"{path}: line {first_line}: frame data do not parse as {num_channels} numbers per line")
+                    raise MotionImportError(
+                        f"{path}: line {first_line + k} (frame {k}): non-numeric value {p!r}"
+                    ) from None
+        raise MotionImportError(
+            f"{path}: line {first_line}: frame data do not parse as {num_channels} numbers per line"
+        )
     values = flat.reshape(len(data_lines), num_channels)
     bad = ~np.isfinite(values).all(axis=1)
     if bad.any():
@@ -221,7 +243,9 @@ def euler_intrinsic(deg: np.ndarray, order: str) -> np.ndarray:
     return out
 
 
-def _to_source(path: Path, joints: list[_Joint], values: np.ndarray, fps: float, scale: float) -> SourceMotion:
+def _to_source(
+    path: Path, joints: list[_Joint], values: np.ndarray, fps: float, scale: float
+) -> SourceMotion:
     F, J = values.shape[0], len(joints)
     offsets = np.stack([j.offset for j in joints])
     local = np.broadcast_to(np.eye(3), (F, J, 3, 3)).copy()
@@ -231,8 +255,8 @@ def _to_source(path: Path, joints: list[_Joint], values: np.ndarray, fps: float,
     for k, joint in enumerate(joints):
         cols = range(col, col + len(joint.channels))
         col += len(joint.channels)
-        rot = [(c, _ROT[ch]) for c, ch in zip(cols, joint.channels) if ch in _ROT]
-        pos = [(c, _POS[ch]) for c, ch in zip(cols, joint.channels) if ch in _POS]
+        rot = [(c, _ROT[ch]) for c, ch in zip(cols, joint.channels, strict=True) if ch in _ROT]
+        pos = [(c, _POS[ch]) for c, ch in zip(cols, joint.channels, strict=True) if ch in _POS]
         if rot:
             order = "".join(axis for _, axis in rot)
             local[:, k] = euler_intrinsic(values[:, [c for c, _ in rot]], order)
@@ -246,20 +270,31 @@ def _to_source(path: Path, joints: list[_Joint], values: np.ndarray, fps: float,
                 for c, axis in pos:
                     translations[:, k, axis] = values[:, c]
     return SourceMotion(
-        names=[j.name for j in joints], parents=tuple(j.parent for j in joints), offsets=offsets,
-        local_rotations=local, root_translation=root_translation, fps=fps, source=str(path),
-        translations=translations, end_sites={j.name for j in joints if j.end_site}, unit_scale=scale,
-        metadata={"format": "bvh"})  # fmt: skip
+        names=[j.name for j in joints],
+        parents=tuple(j.parent for j in joints),
+        offsets=offsets,
+        local_rotations=local,
+        root_translation=root_translation,
+        fps=fps,
+        source=str(path),
+        translations=translations,
+        end_sites={j.name for j in joints if j.end_site},
+        unit_scale=scale,
+        metadata={"format": "bvh"},
+    )
 
 
 def trim_cgspeed(src: SourceMotion) -> SourceMotion:
     """Drop frame 0 (the T-pose cgspeed adds) and then leading frames whose channels are all zero."""
     if src.num_frames < 2:
-        raise MotionImportError(f"{src.source}: only {src.num_frames} frame(s): nothing left after the T-pose")
+        raise MotionImportError(
+            f"{src.source}: only {src.num_frames} frame(s): nothing left after the T-pose"
+        )
     rest = src.drop_frames(slice(1, None))
     eye = np.eye(3)
     zero = np.all(np.abs(rest.local_rotations - eye) < 1e-12, axis=(1, 2, 3)) & np.all(
-        np.abs(rest.root_translation) < 1e-12, axis=1)  # fmt: skip
+        np.abs(rest.root_translation) < 1e-12, axis=1
+    )
     lead = int(np.argmin(zero)) if not zero.all() else zero.size
     if lead == rest.num_frames:
         raise MotionImportError(f"{src.source}: every frame after the T-pose is all zero")
@@ -269,9 +304,14 @@ def trim_cgspeed(src: SourceMotion) -> SourceMotion:
 
 
 def import_bvh(
-    path: str | Path, joint_map: JointMap | None = None, skeleton: Skeleton | None = None, *,
-    scale: float = CGSPEED_SCALE, drop_tpose: bool | None = None, clip_id: str | None = None,
-) -> MotionClip:  # fmt: skip
+    path: str | Path,
+    joint_map: JointMap | None = None,
+    skeleton: Skeleton | None = None,
+    *,
+    scale: float = CGSPEED_SCALE,
+    drop_tpose: bool | None = None,
+    clip_id: str | None = None,
+) -> MotionClip:
     """Read a BVH file and retarget it onto SMPL-22 at the file's own frame rate.
 
     Args:

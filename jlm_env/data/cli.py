@@ -15,56 +15,104 @@ from jlm_env.skeleton import GENDERS
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``data import`` and ``data info``."""
-    data = subparsers.add_parser("data", help="import motion files (BVH, ASF/AMC, AMASS) and inspect converted folders",
-                                 description="Convert motion-capture files to SMPL-22 clips and inspect them.")  # fmt: skip
+    data = subparsers.add_parser(
+        "data",
+        help="import motion files (BVH, ASF/AMC, AMASS) and inspect converted folders",
+        description="Convert motion-capture files to SMPL-22 clips and inspect them.",
+    )
     sub = data.add_subparsers(dest="data_command", metavar="ACTION", required=True)
 
     imp = sub.add_parser(
-        "import", help="convert every .bvh/.amc/.npz under SRC to DIR/<clip_id>.npz",
-        description="Convert every .bvh, .amc (with its .asf) and AMASS .npz under SRC to SMPL-22 clips at FPS, "
+        "import",
+        help="convert every .bvh/.amc/.npz under SRC to DIR/<clip_id>.npz",
+        description="Convert every .bvh, .amc (with its .asf) and AMASS .npz under SRC to SMPL-22 clips "
+        "at FPS, "
         "with floor height and foot contacts, written to DIR/<clip_id>.npz and indexed in DIR/index.json. "
-        "Resumable: clips whose source is unchanged are skipped. Bad files are listed at the end; the rest is kept.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)  # fmt: skip
+        "Resumable: clips whose source is unchanged are skipped. Bad files are listed at the end; the rest "
+        "is kept.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
     imp.add_argument("src", type=Path, metavar="SRC", help="folder of motion files (searched recursively)")
     imp.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder")
     imp.add_argument("--fps", type=float, default=60.0, help="target frame rate")
     imp.add_argument("--workers", type=int, default=2, help="parallel processes (1 = no pool)")
-    imp.add_argument("--resample", choices=MODES, default="slerp",
-                     help="slerp: real resampling; stride: keep every round(fps/FPS)-th frame, as the references do")
-    imp.add_argument("--joint-map", type=Path, metavar="F", default=None,
-                     help='JSON {"smpl_joint": "source_joint", ...} (optional "scale": metres per unit) for '
-                     "non-CMU BVH/ASF skeletons; default: the built-in CMU maps")  # fmt: skip
-    imp.add_argument("--scale", type=float, default=None, help="metres per BVH/ASF unit (default: cgspeed 0.056444 "
-                     "for BVH, 0.0254 / units.length for ASF)")  # fmt: skip
-    imp.add_argument("--gender", choices=GENDERS, default="neutral", help="target SMPL skeleton for BVH/ASF input")
-    imp.add_argument("--asf-spine3", choices=("lowerneck", "thorax"), default="lowerneck",
-                     help="ASF bone that drives SMPL Spine3")
+    imp.add_argument(
+        "--resample",
+        choices=MODES,
+        default="slerp",
+        help="slerp: real resampling; stride: keep every round(fps/FPS)-th frame, as the references do",
+    )
+    imp.add_argument(
+        "--joint-map",
+        type=Path,
+        metavar="F",
+        default=None,
+        help='JSON {"smpl_joint": "source_joint", ...} (optional "scale": metres per unit) for '
+        "non-CMU BVH/ASF skeletons; default: the built-in CMU maps",
+    )
+    imp.add_argument(
+        "--scale",
+        type=float,
+        default=None,
+        help="metres per BVH/ASF unit (default: cgspeed 0.056444 for BVH, 0.0254 / units.length for ASF)",
+    )
+    imp.add_argument(
+        "--gender", choices=GENDERS, default="neutral", help="target SMPL skeleton for BVH/ASF input"
+    )
+    imp.add_argument(
+        "--asf-spine3",
+        choices=("lowerneck", "thorax"),
+        default="lowerneck",
+        help="ASF bone that drives SMPL Spine3",
+    )
     imp.add_argument("--amc-fps", type=float, default=120.0, help="frame rate of AMC files (they store none)")
-    imp.add_argument("--body-model", type=Path, metavar="DIR", default=None,
-                     help="AMASS body models (<gender>/model.npz or SMPLH_<GENDER>.npz); default: the mean-shape "
-                     "table skeleton, with a warning")  # fmt: skip
-    imp.add_argument("--paper-mode", action="store_true",
-                     help="AMASS on the male model with zero betas, as the reference pipelines do")
+    imp.add_argument(
+        "--body-model",
+        type=Path,
+        metavar="DIR",
+        default=None,
+        help="AMASS body models (<gender>/model.npz or SMPLH_<GENDER>.npz); default: the mean-shape "
+        "table skeleton, with a warning",
+    )
+    imp.add_argument(
+        "--paper-mode",
+        action="store_true",
+        help="AMASS on the male model with zero betas, as the reference pipelines do",
+    )
     imp.add_argument("--no-progress", action="store_true", help="no progress bar")
     imp.set_defaults(func=_import)
 
-    info = sub.add_parser("info", help="clips, frames, minutes, frame rates and sources of a converted folder",
-                          description="Summarise a folder written by 'jlm-env data import'.")  # fmt: skip
+    info = sub.add_parser(
+        "info",
+        help="clips, frames, minutes, frame rates and sources of a converted folder",
+        description="Summarise a folder written by 'jlm-env data import'.",
+    )
     info.add_argument("dir", type=Path, metavar="DIR", help="converted folder (holds index.json)")
-    info.add_argument("--stats", action="store_true",
-                      help="also the sanity figures: median head height, 95th-pct head/wrist speeds of 07_01, 09_01")
+    info.add_argument(
+        "--stats",
+        action="store_true",
+        help="also the sanity figures: median head height, 95th-pct head/wrist speeds of 07_01, 09_01",
+    )
     info.add_argument("--json", action="store_true", help="print JSON")
     info.set_defaults(func=_info)
 
 
 def _import(args: argparse.Namespace) -> int:
     options = ImportOptions(
-        fps=args.fps, resample=args.resample, gender=args.gender,
-        joint_map=str(args.joint_map) if args.joint_map else None, scale=args.scale, asf_spine3=args.asf_spine3,
-        amc_fps=args.amc_fps, body_model=str(args.body_model) if args.body_model else None,
-        paper_mode=args.paper_mode)  # fmt: skip
+        fps=args.fps,
+        resample=args.resample,
+        gender=args.gender,
+        joint_map=str(args.joint_map) if args.joint_map else None,
+        scale=args.scale,
+        asf_spine3=args.asf_spine3,
+        amc_fps=args.amc_fps,
+        body_model=str(args.body_model) if args.body_model else None,
+        paper_mode=args.paper_mode,
+    )
     try:
-        report = import_folder(args.src, args.out, workers=args.workers, progress=not args.no_progress, options=options)
+        report = import_folder(
+            args.src, args.out, workers=args.workers, progress=not args.no_progress, options=options
+        )
     except (FileNotFoundError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
@@ -80,14 +128,16 @@ def _info(args: argparse.Namespace) -> int:
         return 2
     clips = index.clips.values()
     summary = {
-        "dir": str(index.root), "clips": len(index.clips), "frames": index.total_frames,
+        "dir": str(index.root),
+        "clips": len(index.clips),
+        "frames": index.total_frames,
         "minutes": round(sum(c["frames"] / c["fps"] for c in clips) / 60.0, 2),
         "fps": dict(Counter(f"{c['fps']:g}" for c in clips)),
         "formats": dict(Counter(str(c.get("format")) for c in clips)),
         "skeletons": dict(Counter(str(c.get("skeleton")) for c in clips)),
         "sources": sorted({str(Path(c["source"]).parent) for c in clips}),
         "options": index.options,
-    }  # fmt: skip
+    }
     if args.stats:
         summary["stats"] = sanity_figures(index, progress=not args.json)
     if args.json:

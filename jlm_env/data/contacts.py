@@ -55,7 +55,8 @@ def _speed_per_frame(pos: np.ndarray, fps: float) -> np.ndarray:
 
 
 def estimate_floor(positions: np.ndarray, fps: float = 60.0, up: int = 2) -> float:
-    """Floor height (m) from (T, 22, 3) joint positions; the lowest toe height - 1 cm when no cluster forms."""
+    """Floor height (m) from (T, 22, 3) joint positions (the lowest toe height - 1 cm when no
+    cluster forms)."""
     toes = positions[:, list(TOES)]
     if toes.shape[0] == 0:
         raise ValueError("cannot estimate the floor of an empty clip")

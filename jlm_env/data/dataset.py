@@ -30,9 +30,11 @@ INDEX_VERSION = 1
 SUFFIXES: dict[str, str] = {".bvh": "bvh", ".amc": "asf-amc", ".npz": "amass"}
 #: AMASS ships per-subject ``shape.npz`` files (betas only) beside the motions: not motions.
 _NOT_MOTIONS = {"shape.npz", INDEX_NAME}
-DATA_HELP = ("Get the CMU trials (BVH: the cgspeed conversion; or ASF/AMC from mocap.cs.cmu.edu) or AMASS, and "
-             "pass the folder as data_dir= (CLI: --data) or set $JLM_ENV_DATA (a folder holding cmu-bvh/ "
-             "and/or the AMASS subsets, e.g. CMU/, BioMotionLab_NTroje/, MPI_HDM05/).")  # fmt: skip
+DATA_HELP = (
+    "Get the CMU trials (BVH: the cgspeed conversion; or ASF/AMC from mocap.cs.cmu.edu) or AMASS, and "
+    "pass the folder as data_dir= (CLI: --data) or set $JLM_ENV_DATA (a folder holding cmu-bvh/ "
+    "and/or the AMASS subsets, e.g. CMU/, BioMotionLab_NTroje/, MPI_HDM05/)."
+)
 
 
 @dataclass(frozen=True)
@@ -81,8 +83,10 @@ class ImportReport:
         return not self.failed
 
     def summary(self) -> str:
-        lines = [f"{self.out}: {len(self.imported)} imported, {len(self.skipped)} already done, "
-                 f"{len(self.failed)} failed"]  # fmt: skip
+        lines = [
+            f"{self.out}: {len(self.imported)} imported, {len(self.skipped)} already done, "
+            f"{len(self.failed)} failed"
+        ]
         lines += [f"  FAILED {src}: {err}" for src, err in sorted(self.failed.items())]
         return "\n".join(lines)
 
@@ -102,7 +106,9 @@ class DatasetIndex:
         root = Path(root)
         path = root / INDEX_NAME
         if not path.is_file():
-            raise FileNotFoundError(f"{path}: no index (import a folder first: jlm-env data import SRC --out {root})")
+            raise FileNotFoundError(
+                f"{path}: no index (import a folder first: jlm-env data import SRC --out {root})"
+            )
         try:
             data = json.loads(path.read_text(encoding="utf-8"))
             return cls(root, dict(data["options"]), dict(data["clips"]))
@@ -110,8 +116,10 @@ class DatasetIndex:
             raise ValueError(f"{path}: not a jlm-env dataset index ({err!r})") from None
 
     def save(self) -> Path:
-        return atomic_write_json(self.root / INDEX_NAME, {"version": INDEX_VERSION, "options": self.options,
-                                                          "clips": dict(sorted(self.clips.items()))})  # fmt: skip
+        return atomic_write_json(
+            self.root / INDEX_NAME,
+            {"version": INDEX_VERSION, "options": self.options, "clips": dict(sorted(self.clips.items()))},
+        )
 
     def clip_path(self, clip_id: str) -> Path:
         return self.root / f"{clip_id}.npz"
@@ -140,11 +148,16 @@ def find_motion_files(src: str | Path) -> list[Path]:
     src = Path(src)
     if not src.is_dir():
         raise FileNotFoundError(f"{src}: no such folder. {DATA_HELP}")
-    return sorted(p.relative_to(src) for p in src.rglob("*")
-                  if p.suffix.lower() in SUFFIXES and p.name not in _NOT_MOTIONS and p.is_file())  # fmt: skip
+    return sorted(
+        p.relative_to(src)
+        for p in src.rglob("*")
+        if p.suffix.lower() in SUFFIXES and p.name not in _NOT_MOTIONS and p.is_file()
+    )
 
 
-def read_motion_file(path: str | Path, options: ImportOptions = ImportOptions(), clip_id: str | None = None) -> MotionClip:
+def read_motion_file(
+    path: str | Path, options: ImportOptions = ImportOptions(), clip_id: str | None = None
+) -> MotionClip:
     """Import one file at its own frame rate (no resampling, no contacts)."""
     path = Path(path)
     kind = SUFFIXES.get(path.suffix.lower())
@@ -153,21 +166,39 @@ def read_motion_file(path: str | Path, options: ImportOptions = ImportOptions(),
     if kind == "bvh":
         from jlm_env.data.bvh import CGSPEED_SCALE, import_bvh
 
-        return import_bvh(path, joint_map, Skeleton.smpl(options.gender),
-                          scale=options.scale or CGSPEED_SCALE, clip_id=clip_id)  # fmt: skip
+        return import_bvh(
+            path,
+            joint_map,
+            Skeleton.smpl(options.gender),
+            scale=options.scale or CGSPEED_SCALE,
+            clip_id=clip_id,
+        )
     if kind == "asf-amc":
         from jlm_env.data.asf_amc import import_amc
 
-        return import_amc(path, joint_map=joint_map, skeleton=Skeleton.smpl(options.gender), fps=options.amc_fps,
-                          spine3=options.asf_spine3, scale=options.scale, clip_id=clip_id)  # fmt: skip
+        return import_amc(
+            path,
+            joint_map=joint_map,
+            skeleton=Skeleton.smpl(options.gender),
+            fps=options.amc_fps,
+            spine3=options.asf_spine3,
+            scale=options.scale,
+            clip_id=clip_id,
+        )
     if kind == "amass":
         from jlm_env.data.amass import import_amass
 
-        return import_amass(path, body_model=options.body_model, paper_mode=options.paper_mode, clip_id=clip_id)
-    raise MotionImportError(f"{path}: unknown motion file type {path.suffix!r} (expected {', '.join(SUFFIXES)})")
+        return import_amass(
+            path, body_model=options.body_model, paper_mode=options.paper_mode, clip_id=clip_id
+        )
+    raise MotionImportError(
+        f"{path}: unknown motion file type {path.suffix!r} (expected {', '.join(SUFFIXES)})"
+    )
 
 
-def convert_file(path: str | Path, options: ImportOptions = ImportOptions(), clip_id: str | None = None) -> MotionClip:
+def convert_file(
+    path: str | Path, options: ImportOptions = ImportOptions(), clip_id: str | None = None
+) -> MotionClip:
     """Import one file, resample it to ``options.fps`` and set its floor and contacts."""
     clip = read_motion_file(path, options, clip_id)
     if clip.num_frames < 2:
@@ -186,19 +217,32 @@ def _convert_job(src_path: str, out_path: str, clip_id: str, options: ImportOpti
     size, mtime = _stat(path)
     clip = convert_file(path, options, clip_id)
     clip.save(out_path)
-    return {"frames": clip.num_frames, "fps": clip.fps, "source": str(path), "format": clip.metadata.get("format"),
-            "skeleton": clip.metadata.get("skeleton"), "floor_height": clip.floor_height, "size": size,
-            "mtime_ns": mtime}  # fmt: skip
+    return {
+        "frames": clip.num_frames,
+        "fps": clip.fps,
+        "source": str(path),
+        "format": clip.metadata.get("format"),
+        "skeleton": clip.metadata.get("skeleton"),
+        "floor_height": clip.floor_height,
+        "size": size,
+        "mtime_ns": mtime,
+    }
 
 
 # -------------------------------------------------------------------------------------- a folder
 
 
 def import_folder(
-    src: str | Path, out: str | Path, fps: float = 60.0, resample: str = "slerp", workers: int = 2,
-    progress: bool = True, only: Iterable[str | Path] | None = None, options: ImportOptions | None = None,
+    src: str | Path,
+    out: str | Path,
+    fps: float = 60.0,
+    resample: str = "slerp",
+    workers: int = 2,
+    progress: bool = True,
+    only: Iterable[str | Path] | None = None,
+    options: ImportOptions | None = None,
     **option_fields: Any,
-) -> ImportReport:  # fmt: skip
+) -> ImportReport:
     """Convert the motion files under ``src`` to ``out/<clip_id>.npz`` and index them in ``out/index.json``.
 
     Args:
@@ -236,7 +280,11 @@ def import_folder(
             report.failed[str(path)] = "file not found"
             continue
         entry = index.clips.get(cid)
-        if entry and index.clip_path(cid).is_file() and (entry.get("size"), entry.get("mtime_ns")) == _stat(path):
+        if (
+            entry
+            and index.clip_path(cid).is_file()
+            and (entry.get("size"), entry.get("mtime_ns")) == _stat(path)
+        ):
             report.skipped.append(cid)
             continue
         index.clips.pop(cid, None)
@@ -244,7 +292,11 @@ def import_folder(
 
     def done(cid: str, source: str, result: dict[str, Any] | BaseException) -> None:
         if isinstance(result, BaseException):
-            msg = str(result) if isinstance(result, (ValueError, OSError)) else f"{type(result).__name__}: {result}"
+            msg = (
+                str(result)
+                if isinstance(result, (ValueError, OSError))
+                else f"{type(result).__name__}: {result}"
+            )
             report.failed[source] = msg if source in msg else f"{source}: {msg}"
         else:
             index.clips[cid] = result
@@ -288,8 +340,10 @@ def _source_folder(protocol: Protocol, data_dir: str | Path | None) -> Path:
             return cand
         if protocol.source != "cmu-bvh" and cand.is_dir():
             return cand
-    raise FileNotFoundError(f"protocol {protocol.name}: {base} holds no {protocol.source} data "
-                            f"(looked in {base / protocol.source} and {base}). {DATA_HELP}")  # fmt: skip
+    raise FileNotFoundError(
+        f"protocol {protocol.name}: {base} holds no {protocol.source} data "
+        f"(looked in {base / protocol.source} and {base}). {DATA_HELP}"
+    )
 
 
 def split_files(protocol: Protocol, split: str, folder: Path) -> list[Path]:
@@ -306,10 +360,19 @@ def split_files(protocol: Protocol, split: str, folder: Path) -> list[Path]:
 
 
 def load_split(
-    protocol: str = "cmu-sample", split: str = "test", data_dir: str | Path | None = None,
-    cache: str | Path | None = None, fps: float = 60.0, progress: bool = True, *, resample: str = "slerp",
-    workers: int = 2, splits_dir: str | Path | None = None, body_model: str | None = None, paper_mode: bool = True,
-) -> list[MotionClip]:  # fmt: skip
+    protocol: str = "cmu-sample",
+    split: str = "test",
+    data_dir: str | Path | None = None,
+    cache: str | Path | None = None,
+    fps: float = 60.0,
+    progress: bool = True,
+    *,
+    resample: str = "slerp",
+    workers: int = 2,
+    splits_dir: str | Path | None = None,
+    body_model: str | None = None,
+    paper_mode: bool = True,
+) -> list[MotionClip]:
     """The clips of one split of a protocol, at ``fps`` with floor height and contacts set.
 
     On first use the split's files are converted into ``cache`` (default ``cache_dir()/<source>``, e.g.
@@ -326,11 +389,14 @@ def load_split(
     rels = split_files(proto, split, folder)
     missing = [str(folder / r) for r in rels if not (folder / r).is_file()]
     if missing:
-        raise FileNotFoundError(f"protocol {protocol} ({split}): {len(missing)} file(s) missing, e.g. "
-                                f"{', '.join(missing[:3])}. {DATA_HELP}")  # fmt: skip
+        raise FileNotFoundError(
+            f"protocol {protocol} ({split}): {len(missing)} file(s) missing, e.g. "
+            f"{', '.join(missing[:3])}. {DATA_HELP}"
+        )
     amass = proto.source == "amass"
-    options = ImportOptions(fps=fps, resample=resample, body_model=body_model if amass else None,
-                            paper_mode=paper_mode and amass)  # fmt: skip
+    options = ImportOptions(
+        fps=fps, resample=resample, body_model=body_model if amass else None, paper_mode=paper_mode and amass
+    )
     if cache is None:
         suffix = "" if (fps, resample) == (60.0, "slerp") else f"-{fps:g}fps-{resample}"
         suffix += "-true-shape" if amass and not paper_mode else ""
@@ -339,15 +405,18 @@ def load_split(
     cache = Path(cache)
     report = import_folder(folder, cache, workers=workers, progress=progress, only=rels, options=options)
     if report.failed:
-        raise MotionImportError(f"protocol {protocol} ({split}): {len(report.failed)} file(s) failed to import:\n"
-                                + "\n".join(f"  {k}: {v}" for k, v in sorted(report.failed.items())))  # fmt: skip
+        raise MotionImportError(
+            f"protocol {protocol} ({split}): {len(report.failed)} file(s) failed to import:\n"
+            + "\n".join(f"  {k}: {v}" for k, v in sorted(report.failed.items()))
+        )
     index = DatasetIndex.load(cache)
-    clips = [index.load_clip(clip_id_for(r)) for r in tqdm(rels, desc=f"load {protocol}/{split}", unit="clip",
-                                                          disable=not progress)]  # fmt: skip
+    clips = [
+        index.load_clip(clip_id_for(r))
+        for r in tqdm(rels, desc=f"load {protocol}/{split}", unit="clip", disable=not progress)
+    ]
     for c in clips:
         c.metadata.setdefault("protocol", protocol)
     return clips
-
 
 
 # ------------------------------------------------------------------------------------------- figures
@@ -359,8 +428,9 @@ def speed_percentile(clip: MotionClip, joint: int, q: float = 95.0) -> float:
     return float(np.percentile(np.linalg.norm(np.diff(p, axis=0), axis=-1) * clip.fps, q))
 
 
-def sanity_figures(index: DatasetIndex, speed_clips: Iterable[str] = ("07_01", "09_01"),
-                   progress: bool = False) -> dict[str, Any]:  # fmt: skip
+def sanity_figures(
+    index: DatasetIndex, speed_clips: Iterable[str] = ("07_01", "09_01"), progress: bool = False
+) -> dict[str, Any]:
     """The checks of shared/data/README.md: total frames, head height (median over all frames, and the
     range of per-clip medians; raw z and above the clip's floor), and 95th-percentile head / left-wrist /
     right-wrist speeds of ``speed_clips`` (those present)."""
@@ -377,10 +447,11 @@ def sanity_figures(index: DatasetIndex, speed_clips: Iterable[str] = ("07_01", "
             speeds[cid] = [round(speed_percentile(clip, j), 3) for j in TRACKED]
     allz = np.concatenate(heads) if heads else np.zeros(0)
     return {
-        "clips": len(index.clips), "frames": index.total_frames,
+        "clips": len(index.clips),
+        "frames": index.total_frames,
         "minutes": round(sum(c["frames"] / c["fps"] for c in index.clips.values()) / 60.0, 2),
         "median_head_height_m": round(float(np.median(allz)), 3) if allz.size else None,
         "median_head_above_floor_m": round(float(np.median(np.concatenate(above))), 3) if allz.size else None,
         "per_clip_median_head_m": [round(min(per_clip), 3), round(max(per_clip), 3)] if per_clip else None,
         "p95_speed_head_lwrist_rwrist_m_s": speeds,
-    }  # fmt: skip
+    }

@@ -17,14 +17,42 @@ from pathlib import Path
 from jlm_env.paths import shared_reference_dir
 
 #: The 98 CMU trials of shared/data/cmu-bvh (subject -> trial numbers).
-CMU_SAMPLE_TRIALS: dict[str, int] = {"01": 14, "02": 10, "03": 4, "05": 20, "06": 15, "07": 12, "08": 11, "09": 12}
+CMU_SAMPLE_TRIALS: dict[str, int] = {
+    "01": 14,
+    "02": 10,
+    "03": 4,
+    "05": 20,
+    "06": 15,
+    "07": 12,
+    "08": 11,
+    "09": 12,
+}
 P1_SUBSETS: tuple[str, ...] = ("CMU", "BioMotionLab_NTroje", "MPI_HDM05")
 P2_TEST: dict[str, str] = {"cmu": "CMU", "bml": "BioMotionLab_NTroje", "hdm05": "MPI_HDM05"}
-P3_TRAIN: tuple[str, ...] = ("ACCAD", "BMLmovi", "BioMotionLab_NTroje", "CMU", "EKUT", "Eyes_Japan_Dataset", "KIT",
-                             "MPI_HDM05", "MPI_Limits", "MPI_mosh", "SFU", "TotalCapture")  # fmt: skip
+P3_TRAIN: tuple[str, ...] = (
+    "ACCAD",
+    "BMLmovi",
+    "BioMotionLab_NTroje",
+    "CMU",
+    "EKUT",
+    "Eyes_Japan_Dataset",
+    "KIT",
+    "MPI_HDM05",
+    "MPI_Limits",
+    "MPI_mosh",
+    "SFU",
+    "TotalCapture",
+)
 P3_TEST: tuple[str, ...] = ("HumanEva", "Transitions_mocap")
-NAMES: tuple[str, ...] = ("cmu-sample", "cmu-sample-xsub", "amass-p1", "amass-p2-cmu", "amass-p2-bml",
-                          "amass-p2-hdm05", "amass-p3")  # fmt: skip
+NAMES: tuple[str, ...] = (
+    "cmu-sample",
+    "cmu-sample-xsub",
+    "amass-p1",
+    "amass-p2-cmu",
+    "amass-p2-bml",
+    "amass-p2-hdm05",
+    "amass-p3",
+)
 
 
 @dataclass(frozen=True)
@@ -58,8 +86,10 @@ def cmu_sample_ids() -> list[str]:
 
 def _read_split(path: Path) -> tuple[str, ...]:
     if not path.is_file():
-        raise FileNotFoundError(f"{path}: split file not found (pass splits_dir= / --splits pointing at the "
-                                "folder holding <subset>/{train,test}_split.txt)")  # fmt: skip
+        raise FileNotFoundError(
+            f"{path}: split file not found (pass splits_dir= / --splits pointing at the "
+            "folder holding <subset>/{train,test}_split.txt)"
+        )
     return tuple(ln.strip() for ln in path.read_text(encoding="utf-8").splitlines() if ln.strip())
 
 
@@ -78,9 +108,11 @@ def get_protocol(name: str, splits_dir: str | Path | None = None) -> Protocol:
         if splits_dir is None:
             ref = shared_reference_dir()
             if ref is None:
-                raise FileNotFoundError("amass-p1 needs the Protocol 1 split files: pass splits_dir (a folder with "
-                                        "<subset>/{train,test}_split.txt) or set $JLM_ENV_DATA so that "
-                                        "../reference/amass-splits/protocol1 is found")  # fmt: skip
+                raise FileNotFoundError(
+                    "amass-p1 needs the Protocol 1 split files: pass splits_dir (a folder with "
+                    "<subset>/{train,test}_split.txt) or set $JLM_ENV_DATA so that "
+                    "../reference/amass-splits/protocol1 is found"
+                )
             splits_dir = ref / "amass-splits" / "protocol1"
         d = Path(splits_dir)
         train = sum((_read_split(d / s / "train_split.txt") for s in P1_SUBSETS), ())

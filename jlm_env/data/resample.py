@@ -48,18 +48,29 @@ def resample_slerp(clip: MotionClip, target_fps: float = 60.0) -> MotionClip:
     rot = quat_to_matrix(slerp_quaternions(q[i0], q[i0 + 1], w[:, None]))
     trans = clip.root_translation[i0] * (1 - w[:, None]) + clip.root_translation[i0 + 1] * w[:, None]
     meta = dict(clip.metadata, resample="slerp", resampled_from_fps=clip.fps)
-    return clip.with_(fps=float(target_fps), root_translation=trans, local_rotations=rot, contacts=None,
-                      metadata=meta)  # fmt: skip
+    return clip.with_(
+        fps=float(target_fps), root_translation=trans, local_rotations=rot, contacts=None, metadata=meta
+    )
 
 
 def resample_stride(clip: MotionClip, target_fps: float = 60.0) -> MotionClip:
     """The references' rule: keep every ``round(fps / target)``-th frame and label the result ``target_fps``
     (so 100 fps becomes 50 fps labelled 60, as AvatarJLM does; the true rate is in metadata)."""
     stride = max(1, int(round(clip.fps / target_fps)))
-    meta = dict(clip.metadata, resample="stride", stride=stride, effective_fps=clip.fps / stride,
-                resampled_from_fps=clip.fps)  # fmt: skip
-    return clip.with_(fps=float(target_fps), root_translation=clip.root_translation[::stride],
-                      local_rotations=clip.local_rotations[::stride], contacts=None, metadata=meta)  # fmt: skip
+    meta = dict(
+        clip.metadata,
+        resample="stride",
+        stride=stride,
+        effective_fps=clip.fps / stride,
+        resampled_from_fps=clip.fps,
+    )
+    return clip.with_(
+        fps=float(target_fps),
+        root_translation=clip.root_translation[::stride],
+        local_rotations=clip.local_rotations[::stride],
+        contacts=None,
+        metadata=meta,
+    )
 
 
 def resample(clip: MotionClip, target_fps: float = 60.0, mode: str = "slerp") -> MotionClip:

@@ -77,7 +77,9 @@ class SourceMotion:
         try:
             return self.names.index(name)
         except ValueError:
-            raise MotionImportError(f"{self.source}: no joint named {name!r} (joints: {', '.join(self.names)})") from None
+            raise MotionImportError(
+                f"{self.source}: no joint named {name!r} (joints: {', '.join(self.names)})"
+            ) from None
 
     def rest_positions(self) -> np.ndarray:
         """(J, 3) rest joint positions relative to the root (source units)."""
@@ -90,23 +92,50 @@ class SourceMotion:
     def forward_kinematics(self, frames: slice = slice(None)) -> tuple[np.ndarray, np.ndarray]:
         """Global joint positions (F, J, 3) (source units) and rotations (F, J, 3, 3)."""
         off = self.offsets if self.translations is None else self.translations[frames]
-        return forward_kinematics(self.local_rotations[frames], self.root_translation[frames], off, self.parents)
+        return forward_kinematics(
+            self.local_rotations[frames], self.root_translation[frames], off, self.parents
+        )
 
     def drop_frames(self, keep: np.ndarray | slice) -> "SourceMotion":
         """The motion restricted to frames ``keep`` (a slice or an index/bool array)."""
         return SourceMotion(
-            names=self.names, parents=self.parents, offsets=self.offsets,
-            local_rotations=self.local_rotations[keep], root_translation=self.root_translation[keep],
-            fps=self.fps, source=self.source,
+            names=self.names,
+            parents=self.parents,
+            offsets=self.offsets,
+            local_rotations=self.local_rotations[keep],
+            root_translation=self.root_translation[keep],
+            fps=self.fps,
+            source=self.source,
             translations=None if self.translations is None else self.translations[keep],
-            end_sites=self.end_sites, unit_scale=self.unit_scale, metadata=dict(self.metadata))  # fmt: skip
+            end_sites=self.end_sites,
+            unit_scale=self.unit_scale,
+            metadata=dict(self.metadata),
+        )
 
 
 # ---------------------------------------------------------------------------------------- joint maps
 
 #: SMPL joint -> the child whose bone defines its A_j (22/23 are the SMPL hand joints, outside the 22).
-PRIMARY_CHILD: dict[int, int] = {1: 4, 2: 5, 3: 6, 4: 7, 5: 8, 6: 9, 7: 10, 8: 11, 9: 12, 12: 15, 13: 16,
-                                 14: 17, 16: 18, 17: 19, 18: 20, 19: 21, 20: 22, 21: 23}  # fmt: skip
+PRIMARY_CHILD: dict[int, int] = {
+    1: 4,
+    2: 5,
+    3: 6,
+    4: 7,
+    5: 8,
+    6: 9,
+    7: 10,
+    8: 11,
+    9: 12,
+    12: 15,
+    13: 16,
+    14: 17,
+    16: 18,
+    17: 19,
+    18: 20,
+    19: 21,
+    20: 22,
+    21: 23,
+}
 #: Names of the two SMPL joints past the 22 that a joint map may use to give the wrist bones' ends.
 HAND_NAMES: dict[str, int] = {"L_Hand": 22, "R_Hand": 23}
 _ALL_NAMES: tuple[str, ...] = JOINT_NAMES + tuple(HAND_NAMES)
@@ -130,8 +159,10 @@ class JointMap:
     def __post_init__(self) -> None:
         unknown = [k for k in self.mapping if k not in _ALL_NAMES]
         if unknown:
-            raise MotionImportError(f"joint map {self.name!r}: unknown SMPL joint name(s) {unknown}; "
-                                    f"expected names from {', '.join(_ALL_NAMES)}")  # fmt: skip
+            raise MotionImportError(
+                f"joint map {self.name!r}: unknown SMPL joint name(s) {unknown}; "
+                f"expected names from {', '.join(_ALL_NAMES)}"
+            )
         if "Pelvis" not in self.mapping:
             raise MotionImportError(f"joint map {self.name!r}: the key 'Pelvis' (the root) is required")
 
@@ -148,7 +179,9 @@ class JointMap:
         scale = data.pop("scale", None)
         for k, v in data.items():
             if not isinstance(v, str):
-                raise MotionImportError(f"{path}: key {k!r} must map to a source joint name (a string), got {v!r}")
+                raise MotionImportError(
+                    f"{path}: key {k!r} must map to a source joint name (a string), got {v!r}"
+                )
         if scale is not None and not (isinstance(scale, (int, float)) and scale > 0):
             raise MotionImportError(f"{path}: key 'scale' must be a positive number, got {scale!r}")
         try:
@@ -162,35 +195,73 @@ class JointMap:
         for smpl_name, src_name in self.mapping.items():
             if src_name not in src.names:
                 raise MotionImportError(
-                    f"{src.source}: joint map {self.name!r} key {smpl_name!r} names source joint {src_name!r}, "
-                    f"which the file does not have (joints: {', '.join(src.names)})")  # fmt: skip
+                    f"{src.source}: joint map {self.name!r} key {smpl_name!r} names source joint "
+                    f"{src_name!r}, "
+                    f"which the file does not have (joints: {', '.join(src.names)})"
+                )
             out[_ALL_NAMES.index(smpl_name)] = src.names.index(src_name)
         return out
 
 
 #: The CMU "cgspeed" BVH skeleton (shared/data/README.md): Spine3 <- Neck (lowerneck), wrist <- FingerBase.
-CMU_BVH_MAP = JointMap({
-    "Pelvis": "Hips", "L_Hip": "LeftUpLeg", "R_Hip": "RightUpLeg", "Spine1": "LowerBack",
-    "L_Knee": "LeftLeg", "R_Knee": "RightLeg", "Spine2": "Spine", "L_Ankle": "LeftFoot",
-    "R_Ankle": "RightFoot", "Spine3": "Neck", "L_Foot": "LeftToeBase", "R_Foot": "RightToeBase",
-    "Neck": "Neck1", "L_Collar": "LeftShoulder", "R_Collar": "RightShoulder", "Head": "Head",
-    "L_Shoulder": "LeftArm", "R_Shoulder": "RightArm", "L_Elbow": "LeftForeArm", "R_Elbow": "RightForeArm",
-    "L_Wrist": "LeftFingerBase", "R_Wrist": "RightFingerBase", "L_Hand": "LeftHandIndex1",
-    "R_Hand": "RightHandIndex1",
-}, name="cmu-bvh")  # fmt: skip
+CMU_BVH_MAP = JointMap(
+    {
+        "Pelvis": "Hips",
+        "L_Hip": "LeftUpLeg",
+        "R_Hip": "RightUpLeg",
+        "Spine1": "LowerBack",
+        "L_Knee": "LeftLeg",
+        "R_Knee": "RightLeg",
+        "Spine2": "Spine",
+        "L_Ankle": "LeftFoot",
+        "R_Ankle": "RightFoot",
+        "Spine3": "Neck",
+        "L_Foot": "LeftToeBase",
+        "R_Foot": "RightToeBase",
+        "Neck": "Neck1",
+        "L_Collar": "LeftShoulder",
+        "R_Collar": "RightShoulder",
+        "Head": "Head",
+        "L_Shoulder": "LeftArm",
+        "R_Shoulder": "RightArm",
+        "L_Elbow": "LeftForeArm",
+        "R_Elbow": "RightForeArm",
+        "L_Wrist": "LeftFingerBase",
+        "R_Wrist": "RightFingerBase",
+        "L_Hand": "LeftHandIndex1",
+        "R_Hand": "RightHandIndex1",
+    },
+    name="cmu-bvh",
+)
 
 
 def cmu_asf_map(spine3: str = "lowerneck") -> JointMap:
     """The CMU ASF skeleton map; ``spine3`` is ``"lowerneck"`` (as for the BVH) or ``"thorax"``."""
     if spine3 not in ("lowerneck", "thorax"):
         raise ValueError(f"spine3 must be 'lowerneck' or 'thorax', got {spine3!r}")
-    m = {"Pelvis": "root", "Spine1": "lowerback", "Spine2": "upperback", "Spine3": spine3,
-         "Neck": "upperneck", "Head": "head"}  # fmt: skip
+    m = {
+        "Pelvis": "root",
+        "Spine1": "lowerback",
+        "Spine2": "upperback",
+        "Spine3": spine3,
+        "Neck": "upperneck",
+        "Head": "head",
+    }
     for side in "lr":
         S = side.upper()
-        m.update({f"{S}_Hip": f"{side}femur", f"{S}_Knee": f"{side}tibia", f"{S}_Ankle": f"{side}foot",
-                  f"{S}_Foot": f"{side}toes", f"{S}_Collar": f"{side}clavicle", f"{S}_Shoulder": f"{side}humerus",
-                  f"{S}_Elbow": f"{side}radius", f"{S}_Wrist": f"{side}hand", f"{S}_Hand": f"{side}fingers"})  # fmt: skip
+        m.update(
+            {
+                f"{S}_Hip": f"{side}femur",
+                f"{S}_Knee": f"{side}tibia",
+                f"{S}_Ankle": f"{side}foot",
+                f"{S}_Foot": f"{side}toes",
+                f"{S}_Collar": f"{side}clavicle",
+                f"{S}_Shoulder": f"{side}humerus",
+                f"{S}_Elbow": f"{side}radius",
+                f"{S}_Wrist": f"{side}hand",
+                f"{S}_Hand": f"{side}fingers",
+            }
+        )
     return JointMap(m, name=f"cmu-asf ({spine3})")
 
 
@@ -199,7 +270,8 @@ def cmu_asf_map(spine3: str = "lowerneck") -> JointMap:
 
 @dataclass(frozen=True)
 class Bone:
-    """A retargeted bone: SMPL joint ``joint`` -> ``child`` (22/23 = hands), source ``src_joint`` -> ``src_child``.
+    """A retargeted bone: SMPL joint ``joint`` -> ``child`` (22/23 = hands), source ``src_joint`` ->
+    ``src_child``.
 
     ``segments`` counts the source bones of non-zero length between the two source joints. With one, the
     source bone turns rigidly with ``src_joint`` and the SMPL bone copies its direction exactly; with more
@@ -226,9 +298,11 @@ def mapped_bones(src: SourceMotion, joint_map: JointMap) -> list[Bone]:
         k, path = idx[c], []
         while k != idx[j]:
             if k < 0:
-                raise MotionImportError(f"{src.source}: joint map {joint_map.name!r}: source joint "
-                                        f"{src.names[idx[c]]!r} ({_ALL_NAMES[c]}) is not below {src.names[idx[j]]!r} "
-                                        f"({_ALL_NAMES[j]})")  # fmt: skip
+                raise MotionImportError(
+                    f"{src.source}: joint map {joint_map.name!r}: source joint "
+                    f"{src.names[idx[c]]!r} ({_ALL_NAMES[c]}) is not below {src.names[idx[j]]!r} "
+                    f"({_ALL_NAMES[j]})"
+                )
             path.append(k)
             k = src.parents[k]
         segments = sum(1 for k in path if np.linalg.norm(src.offsets[k]) > 1e-9)
@@ -240,8 +314,11 @@ def mapped_bones(src: SourceMotion, joint_map: JointMap) -> list[Bone]:
 
 def hand_offsets(skeleton: Skeleton) -> np.ndarray | None:
     """(2, 3) SMPL wrist -> hand rest offsets for the mean-shape skeletons, None for other skeletons."""
-    tables = {"neutral": skeleton_tables.NEUTRAL_OFFSETS, "male": skeleton_tables.MALE_OFFSETS,
-              "female": skeleton_tables.FEMALE_OFFSETS}  # fmt: skip
+    tables = {
+        "neutral": skeleton_tables.NEUTRAL_OFFSETS,
+        "male": skeleton_tables.MALE_OFFSETS,
+        "female": skeleton_tables.FEMALE_OFFSETS,
+    }
     table = tables.get(skeleton.name)
     if table is None or not np.allclose(np.array(table[:NUM_JOINTS]), skeleton.offsets):
         return None
@@ -250,17 +327,26 @@ def hand_offsets(skeleton: Skeleton) -> np.ndarray | None:
 
 def _leg_length(rest: np.ndarray, pelvis: int, hip: int, knee: int, ankle: int) -> float:
     """Same measure as :meth:`Skeleton.leg_length`: hip drop + thigh + shin."""
-    return float(abs(rest[hip, 1] - rest[pelvis, 1]) + np.linalg.norm(rest[knee] - rest[hip])
-                 + np.linalg.norm(rest[ankle] - rest[knee]))  # fmt: skip
+    return float(
+        abs(rest[hip, 1] - rest[pelvis, 1])
+        + np.linalg.norm(rest[knee] - rest[hip])
+        + np.linalg.norm(rest[ankle] - rest[knee])
+    )
 
 
 UP_AXES: dict[str, np.ndarray] = {"y": Y_UP_TO_Z_UP, "z": np.eye(3)}
 
 
 def retarget(
-    src: SourceMotion, joint_map: JointMap, skeleton: Skeleton | None = None, *, up: str = "y",
-    scale_legs: bool = True, clip_id: str = "", metadata: dict[str, Any] | None = None,
-) -> MotionClip:  # fmt: skip
+    src: SourceMotion,
+    joint_map: JointMap,
+    skeleton: Skeleton | None = None,
+    *,
+    up: str = "y",
+    scale_legs: bool = True,
+    clip_id: str = "",
+    metadata: dict[str, Any] | None = None,
+) -> MotionClip:
     """Retarget ``src`` onto ``skeleton`` (default neutral SMPL) by ``joint_map``; see the module docstring.
 
     Args:
@@ -276,8 +362,10 @@ def retarget(
     unit = joint_map.scale if joint_map.scale is not None else src.unit_scale
     rest = src.rest_positions() * unit
     hands = hand_offsets(skeleton)
-    smpl_bone = {c: (skeleton.offsets[c] if c < NUM_JOINTS else (hands[c - NUM_JOINTS] if hands is not None else None))
-                 for c in PRIMARY_CHILD.values()}  # fmt: skip
+    smpl_bone = {
+        c: (skeleton.offsets[c] if c < NUM_JOINTS else (hands[c - NUM_JOINTS] if hands is not None else None))
+        for c in PRIMARY_CHILD.values()
+    }
 
     A = {j: np.eye(3) for j in idx if j < NUM_JOINTS}
     for bone in mapped_bones(src, joint_map):
@@ -298,13 +386,29 @@ def retarget(
     if scale_legs and None not in legs:
         s = skeleton.leg_length() / _leg_length(rest, *legs)  # type: ignore[arg-type]
     root = (src_pos[:, idx[0]] * (unit * s)) @ turn.T
-    meta = {"skeleton": skeleton.name, "joint_map": joint_map.name, "retarget_scale": s, "unit_scale": unit,
-            "source_fps": src.fps, **src.metadata, **(metadata or {})}  # fmt: skip
-    return MotionClip(src.fps, root, local_rotations(glob), skeleton.offsets, clip_id=clip_id,
-                      source=src.source, metadata=meta)  # fmt: skip
+    meta = {
+        "skeleton": skeleton.name,
+        "joint_map": joint_map.name,
+        "retarget_scale": s,
+        "unit_scale": unit,
+        "source_fps": src.fps,
+        **src.metadata,
+        **(metadata or {}),
+    }
+    return MotionClip(
+        src.fps,
+        root,
+        local_rotations(glob),
+        skeleton.offsets,
+        clip_id=clip_id,
+        source=src.source,
+        metadata=meta,
+    )
 
 
-def bone_direction_errors(src: SourceMotion, clip: MotionClip, joint_map: JointMap, up: str = "y") -> dict[str, float]:
+def bone_direction_errors(
+    src: SourceMotion, clip: MotionClip, joint_map: JointMap, up: str = "y"
+) -> dict[str, float]:
     """Largest angle (degrees, over frames) between each mapped SMPL bone of ``clip`` and its source bone.
 
     ``clip`` must be the un-resampled output of :func:`retarget` for ``src``."""
