@@ -301,22 +301,27 @@ def test_sync_and_async_vector_envs() -> None:
 def test_thousands_of_random_steps_and_resets_do_not_grow_memory() -> None:
     env = make_env()
     env.action_space.seed(0)
-    options = {"num_frames": 10}
+    starts = [(cid, s) for cid in ("synthetic0", "synthetic1") for s in range(1, 80, 10)]
 
-    def run(n: int) -> None:
-        env.reset(options=options)
-        for _ in range(n):
-            _, _, terminated, truncated, _ = env.step(env.action_space.sample())
-            if terminated or truncated:
-                env.reset(options=options)
+    def run(n: int, random_segments: bool) -> None:
+        for i in range(n // 10):
+            cid, start = starts[i % len(starts)]
+            opts = {"num_frames": 10} if random_segments else {"clip_id": cid, "start_frame": start, "num_frames": 10}
+            env.reset(options=opts)
+            for _ in range(10):
+                _, reward, terminated, truncated, _ = env.step(env.action_space.sample())
+                assert np.isfinite(reward)
+            assert truncated
 
-    run(300)  # warm up caches
-    tracemalloc.start()
+    run(3000, random_segments=True)  # 3000 random steps, 300 random resets: no crash
+    run(200, random_segments=False)  # fills the (bounded) ground-truth cache for the fixed segments
+    tracemalloc.start()  # (a first traced window replaces buffers allocated before tracing: not a leak)
+    run(300, random_segments=False)
     before = tracemalloc.get_traced_memory()[0]
-    run(2000)
+    run(500, random_segments=False)
     after = tracemalloc.get_traced_memory()[0]
     tracemalloc.stop()
-    assert after - before < 2_000_000, f"memory grew by {after - before} bytes over 2000 steps"
+    assert after - before < 50_000, f"memory grew by {after - before} bytes over 500 steps and 50 resets"
 
 
 def test_frame_kinematics_matches_batched_fk() -> None:

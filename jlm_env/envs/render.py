@@ -34,12 +34,20 @@ class BodyRenderer:
     """Draws one frame: ground-truth ghost and (optionally) the coloured prediction. Owns its own
     replayer (model copy), so rendering never disturbs the env's physics checks."""
 
-    def __init__(self, width: int, height: int, human: bool = False, distance: float = 3.2,
-                 azimuth: float = 150.0, elevation: float = -15.0) -> None:  # fmt: skip
+    def __init__(self, width: int, height: int, human: bool = False, quality: str = "fast",
+                 distance: float = 3.2, azimuth: float = 150.0, elevation: float = -15.0) -> None:  # fmt: skip
+        """``quality="fast"`` turns off shadows, multisampling and floor reflections (software OpenGL draws
+        about 10x faster: ~34 vs ~3 frames/s at 640x480 here); ``"full"`` keeps the model's settings."""
         from jlm_env.physics.replay import Replayer
 
+        if quality not in ("fast", "full"):
+            raise ValueError(f"render quality must be 'fast' or 'full', got {quality!r}")
         self._replayer = Replayer()
         self.model = self._replayer.model
+        if quality == "fast":
+            self.model.vis.quality.shadowsize = 0
+            self.model.vis.quality.offsamples = 0
+            self.model.mat_reflectance[:] = 0.0
         if self.model.vis.global_.offwidth < width or self.model.vis.global_.offheight < height:
             self.model.vis.global_.offwidth = max(width, self.model.vis.global_.offwidth)
             self.model.vis.global_.offheight = max(height, self.model.vis.global_.offheight)
@@ -63,9 +71,9 @@ class BodyRenderer:
             if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
                 raise RuntimeError("render_mode='human' needs a display (none found: $DISPLAY is unset); "
                                    "use render_mode='rgb_array' with MUJOCO_GL=egl or osmesa instead")  # fmt: skip
-            import mujoco.viewer
+            from mujoco import viewer as mj_viewer
 
-            self._viewer = mujoco.viewer.launch_passive(m, self._pred)
+            self._viewer = mj_viewer.launch_passive(m, self._pred)
         else:
             try:
                 self._renderer = mujoco.Renderer(m, self.height, self.width)

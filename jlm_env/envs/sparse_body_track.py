@@ -52,6 +52,8 @@ VELOCITY_LIMIT = 1000.0
 #: Kinematic contact thresholds (conventions.md section 5): height above the floor, speed per frame.
 CONTACT_HEIGHTS = np.array([0.08, 0.08, 0.04, 0.04])
 CONTACT_SPEED = 0.005
+#: Ground-truth results kept per env (oldest dropped first).
+GT_CACHE_SIZE = 64
 
 
 @dataclass
@@ -129,10 +131,12 @@ class SparseBodyTrackEnv(gym.Env):
         reward: str = "mpjpe",
         terminate_mpjpe: float | None = None,
         physics: bool = True,
+        physics_residual: bool = True,
         segment_frames: int | None = None,
         render_mode: str | None = None,
         width: int = 480,
         height: int = 360,
+        render_quality: str = "fast",
         progress: bool = True,
     ) -> None:
         """
@@ -150,8 +154,11 @@ class SparseBodyTrackEnv(gym.Env):
             reward: ``"mpjpe"`` (minus MPJPE in metres) or ``"exp_mpjpe"`` (exp(-10 MPJPE)).
             terminate_mpjpe: end the episode (terminated) when a frame's MPJPE exceeds this (m).
             physics: replay each frame in MuJoCo for contacts/penetration and add the physical metrics.
+            physics_residual: include the root-residual metrics (one solve over the episode at its end, the
+                costliest part; off: those keys are NaN, as in the harness without residual).
             segment_frames: if set, each reset without options plays a random segment of this many frames.
-            render_mode: None, ``"rgb_array"`` or ``"human"``; width/height: size of rendered frames.
+            render_mode: None, ``"rgb_array"`` or ``"human"``; width/height: size of rendered frames;
+                render_quality: ``"fast"`` (no shadows/multisampling/reflections) or ``"full"``.
         """
         if observation not in OBSERVATION_LAYOUTS:
             raise ValueError(f"observation must be one of {OBSERVATION_LAYOUTS}, got {observation!r}")
@@ -167,6 +174,8 @@ class SparseBodyTrackEnv(gym.Env):
             raise ValueError(f"segment_frames must be >= 1 or None, got {segment_frames}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
+        if render_quality not in ("fast", "full"):
+            raise ValueError(f"render_quality must be 'fast' or 'full', got {render_quality!r}")
         if int(width) < 1 or int(height) < 1:
             raise ValueError(f"render size must be positive, got {width}x{height}")
 
@@ -180,9 +189,11 @@ class SparseBodyTrackEnv(gym.Env):
         self.reward_kind = reward
         self.terminate_mpjpe = None if terminate_mpjpe is None else float(terminate_mpjpe)
         self.physics = bool(physics)
+        self.physics_residual = bool(physics_residual)
         self.segment_frames = None if segment_frames is None else int(segment_frames)
         self.render_mode = render_mode
         self.width, self.height = int(width), int(height)
+        self.render_quality = render_quality
         self.clips = self._load_clips(clips, protocol, split, data_dir, progress)
         self._by_id = {c.clip_id: i for i, c in enumerate(self.clips)}
 
@@ -194,6 +205,7 @@ class SparseBodyTrackEnv(gym.Env):
         self._phys: Any = None  # per-step MuJoCo checks (jlm_env.envs.step_physics), created on first reset
         self._renderer: Any = None
         self._episode: dict[str, Any] | None = None
+        self._gt_cache: dict[tuple, tuple[dict[str, float], Any]] = {}
 
     # ------------------------------------------------------------------------------------ setup
     def _load_clips(self, clips: Sequence[MotionClip] | None, protocol: str, split: str,
@@ -426,16 +438,32 @@ class SparseBodyTrackEnv(gym.Env):
             raise RuntimeError("no frame predicted yet in this episode")
         metrics = kinematic_metrics(rec.pred_positions, rec.gt_positions, rec.pred_local_rotations,
                                     rec.gt_local_rotations, rec.floor_height, self.fps)  # fmt: skip
-        gt_metrics = kinematic_metrics(rec.gt_positions, rec.gt_positions, rec.gt_local_rotations,
-                                       rec.gt_local_rotations, rec.floor_height, self.fps)  # fmt: skip
+        gt_metrics, gt_replay = self._ground_truth_results(rec)
         if self.physics:
             from jlm_env.metrics.physical import physical_metrics
 
-            pred = self._phys.episode(self.fps)
-            gt = self._phys.ground_truth(rec.gt_root_translation, rec.gt_local_rotations, self.fps)
-            metrics.update(physical_metrics(pred, gt, self.fps))
-            gt_metrics.update(physical_metrics(gt, gt, self.fps))
-        return {"metrics": metrics, "ground_truth_metrics": gt_metrics, "record": rec}
+            pred = self._phys.episode(self.fps, residual=self.physics_residual)
+            metrics.update(physical_metrics(pred, gt_replay, self.fps))
+        return {"metrics": metrics, "ground_truth_metrics": dict(gt_metrics), "record": rec}
+
+    def _ground_truth_results(self, rec: EpisodeRecord) -> tuple[dict[str, float], Any]:
+        """The ground truth's own metrics and (with physics) its batched replay for these frames, cached per
+        segment: they do not depend on the agent, and replaying the same clip again is the common case."""
+        key = (rec.clip_id, rec.start_frame, rec.num_frames, self.physics, self.physics_residual)
+        if key not in self._gt_cache:
+            gt_metrics = kinematic_metrics(rec.gt_positions, rec.gt_positions, rec.gt_local_rotations,
+                                           rec.gt_local_rotations, rec.floor_height, self.fps)  # fmt: skip
+            gt_replay = None
+            if self.physics:
+                from jlm_env.metrics.physical import physical_metrics
+
+                gt_replay = self._phys.ground_truth(rec.gt_root_translation, rec.gt_local_rotations, self.fps,
+                                                    residual=self.physics_residual)  # fmt: skip
+                gt_metrics.update(physical_metrics(gt_replay, gt_replay, self.fps))
+            if len(self._gt_cache) >= GT_CACHE_SIZE:
+                self._gt_cache.pop(next(iter(self._gt_cache)))
+            self._gt_cache[key] = (gt_metrics, gt_replay)
+        return self._gt_cache[key]
 
     def ground_truth_action(self, exact: bool = False) -> np.ndarray:
         """The action that reproduces the ground truth of the frame the next step predicts.
@@ -462,7 +490,8 @@ class SparseBodyTrackEnv(gym.Env):
         if self._renderer is None:
             from jlm_env.envs.render import BodyRenderer
 
-            self._renderer = BodyRenderer(self.width, self.height, human=self.render_mode == "human")
+            self._renderer = BodyRenderer(self.width, self.height, human=self.render_mode == "human",
+                                          quality=self.render_quality)  # fmt: skip
         ep = self._episode
         k = ep["k"]
         last = k - 1

@@ -66,6 +66,7 @@ class StepPhysics:
         G = len(r.geom_ids)
         self._floor = float(floor_height)
         self._qpos = np.zeros((num_frames, r.model.nq))
+        self._quats = np.zeros((len(r.body_ids), 4))
         self._xpos = np.zeros((num_frames, G, 3))
         self._xmat = np.zeros((num_frames, G, 9))
         self._lowest = np.zeros(num_frames)
@@ -76,13 +77,13 @@ class StepPhysics:
     def step(self, k: int, root_translation: np.ndarray, local_rotations: np.ndarray) -> tuple[np.ndarray, float]:
         """Frame k of the episode: returns (contacts (4,) bool in joint order 7, 8, 10, 11, penetration m)."""
         r = self.replayer
-        qpos = r.qpos_from_pose(root_translation[None], local_rotations[None], self._floor)[0]
+        qpos = self._qpos[k]
+        self._fill_qpos(qpos, root_translation, local_rotations)
         d = r.data
         d.qpos[:] = qpos
         mujoco.mj_kinematics(r.model, d)
         xpos, xmat = d.geom_xpos[r.geom_ids], d.geom_xmat[r.geom_ids]
         bottom = r._bottoms(xpos, xmat)  # the replayer's exact bottom heights (same formula as replay())
-        self._qpos[k] = qpos
         self._xpos[k] = xpos
         self._xmat[k] = xmat
         lowest = float(bottom.min())
@@ -92,6 +93,19 @@ class StepPhysics:
         self._foot_xy[k] = xpos[r.foot_cols, :2]
         self._n = k + 1
         return feet[CONTACT_ORDER] < CONTACT_HEIGHT, max(0.0, -lowest)
+
+    def _fill_qpos(self, qpos: np.ndarray, trans: np.ndarray, local: np.ndarray) -> None:
+        """``Replayer.qpos_from_pose`` for one frame, with MuJoCo's own matrix -> quaternion (C, per joint)
+        instead of scipy's batched one, which costs ~10x more for a single frame. Same layout; a quaternion
+        may differ from scipy's in sign only (the same rotation)."""
+        r = self.replayer
+        qpos[r._root_pos_cols] = trans
+        qpos[r._root_pos_cols[2]] -= self._floor
+        flat = np.ascontiguousarray(local, dtype=np.float64).reshape(len(local), 9)
+        quats = self._quats
+        for j in range(len(flat)):
+            mujoco.mju_mat2Quat(quats[j], flat[j])
+        qpos[r._quat_cols] = quats.reshape(-1)
 
     def episode(self, fps: float, residual: bool = True) -> EpisodeReplay:
         """The arrays of the frames stepped so far (and the root residual over them)."""

@@ -1,0 +1,105 @@
+"""SparseBodyTrack-v0 throughput: env steps/s with a constant tracker, rendering off, on one core, against
+the raw batched replay path (``Replayer.replay`` frames/s) measured in the same run on the same poses.
+
+Data: the default ``cmu-sample`` test split (or synthetic clips when it is absent). Every clip is played
+whole, so the end-of-episode metrics (kinematic + physical) are included in the step rate.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from bench.common import write_result
+
+
+def _clips() -> tuple[list, str]:
+    try:
+        from jlm_env.data.dataset import load_split
+
+        return load_split("cmu-sample", "test", progress=False), "cmu-sample/test"
+    except FileNotFoundError:
+        from jlm_env.motion import MotionClip
+        from jlm_env.rotations import Y_UP_TO_Z_UP
+        from jlm_env.skeleton import Skeleton
+
+        T = 1000
+        local = np.broadcast_to(np.eye(3), (T, 22, 3, 3)).copy()
+        local[:, 0] = Y_UP_TO_Z_UP
+        trans = np.stack([np.linspace(0, 3, T), np.zeros(T), np.full(T, 0.93)], axis=1)
+        clip = MotionClip(60.0, trans, local, Skeleton.smpl().offsets, floor_height=0.0, clip_id="rest")
+        return [clip], "synthetic rest pose (no data found)"
+
+
+def constant_action() -> np.ndarray:
+    """The constant tracker: the upright rest pose (root turned Y-up -> Z-up, every joint identity)."""
+    from jlm_env.pose import rotations_to_pose
+    from jlm_env.rotations import Y_UP_TO_Z_UP
+
+    local = np.broadcast_to(np.eye(3), (22, 3, 3)).copy()
+    local[0] = Y_UP_TO_Z_UP
+    return rotations_to_pose(local)
+
+
+def env_rate(clips: list, wrapped: bool, **kwargs: Any) -> tuple[float, int, list]:
+    """Steps/s over every clip played whole; also returns the episode records (for the replay path)."""
+    import gymnasium as gym
+
+    import jlm_env  # noqa: F401
+
+    env = gym.make("SparseBodyTrack-v0", clips=clips, **kwargs)
+    target = env if wrapped else env.unwrapped
+    action = constant_action()
+    records, steps, elapsed = [], 0, 0.0
+    for clip in tqdm(clips, desc=f"env {kwargs}", leave=False):
+        target.reset(seed=0, options={"clip_id": clip.clip_id})
+        t0 = time.perf_counter()
+        while True:
+            _, _, terminated, truncated, info = target.step(action)
+            steps += 1
+            if terminated or truncated:
+                break
+        elapsed += time.perf_counter() - t0
+        records.append(info["record"])
+    env.close()
+    return steps / elapsed, steps, records
+
+
+def replay_rate(records: list, residual: bool) -> float:
+    """Frames/s of ``Replayer.replay`` on the same predicted poses."""
+    from jlm_env.physics.replay import Replayer
+
+    replayer = Replayer()
+    frames, elapsed = 0, 0.0
+    for rec in records:
+        replayer.set_offsets(rec.offsets)
+        t0 = time.perf_counter()
+        replayer.replay(rec.pred_root_translation, rec.pred_local_rotations, rec.floor_height, rec.fps,
+                        residual=residual)  # fmt: skip
+        elapsed += time.perf_counter() - t0
+        frames += rec.num_frames
+    return frames / elapsed
+
+
+def main() -> None:
+    if hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})  # one core
+    clips, source = _clips()
+    results: dict[str, Any] = {"data": source, "clips": len(clips), "cores_used": 1}
+    full, steps, records = env_rate(clips, wrapped=False)
+    results["frames"] = steps
+    results["env_steps_per_s_physics_residual"] = round(full, 1)
+    results["env_steps_per_s_physics_no_residual"] = round(env_rate(clips, False, physics_residual=False)[0], 1)
+    results["env_steps_per_s_kinematic_only"] = round(env_rate(clips, False, physics=False)[0], 1)
+    results["env_steps_per_s_gym_make_wrappers"] = round(env_rate(clips, True)[0], 1)
+    results["replay_frames_per_s_residual"] = round(replay_rate(records, True), 1)
+    results["replay_frames_per_s_no_residual"] = round(replay_rate(records, False), 1)
+    results["ratio_env_to_replay_residual"] = round(full / results["replay_frames_per_s_residual"], 3)
+    results["ratio_env_to_replay_no_residual"] = round(
+        results["env_steps_per_s_physics_no_residual"] / results["replay_frames_per_s_no_residual"], 3)
+    results["goal_steps_per_s"] = 5000
+    write_result("env", results)
