@@ -32,13 +32,13 @@ FRAMES = {"tpose": 200, "avatarposer": 60, "agrol-mlp": 20, "jlm:small": 120, "j
 
 def load_signals() -> tuple[np.ndarray, str]:
     data = shared_data_dir()
-    path = None if data is None else data / "cmu-bvh" / "07_01.bvh"
+    path = None if data is None else data / "cmu-bvh" / "05_01.bvh"
     if path is not None and path.is_file():
         from jlm_env.data.dataset import read_motion_file
 
         clip = read_motion_file(path)
         glob, pos = clip.global_rotations[::2], clip.joint_positions[::2]
-        return sparse_signal(glob, pos), "CMU 07_01 at 60 fps"
+        return sparse_signal(glob, pos), "CMU 05_01 at 60 fps (stride 2)"
     from tests.conftest import make_synthetic_clip
 
     clip = make_synthetic_clip(400)
@@ -94,6 +94,8 @@ def main() -> None:
             for dtype in ("fp32", "bf16"):
                 tracker, weights = make(spec, bf16=dtype == "bf16")
                 start = max(tracker.window, 1)
+                if len(s) < start + n:
+                    raise ValueError(f"bench signal has {len(s)} frames, {spec} needs {start + n}")
                 stream(tracker, s, start, min(2, n))  # warm-up (allocations, oneDNN kernels)
                 poses, wall, cpu = stream(tracker, s, start, n)
                 entry = {"ms_per_frame_median": round(statistics.median(wall), 3),

@@ -10,9 +10,10 @@ section 3). ``forward(x)`` returns a dict:
   ``output_frames = "all"``: jlm, agrol-mlp) or (B, 132) for last-frame models (``output_frames = "last"``:
   avatarposer). 132 = global root orientation 6D + the 21 local joint rotations 6D (first two columns), the
   layout of ``jlm_env.pose``.
-* jlm also returns ``"stage1_pose"`` (B, W, 132), ``"stage1_positions"`` (B, W, 22, 3) (stage-1 FK joint
-  positions relative to the head, tracked joints replaced by the input's) and ``"positions"`` (B, W, 22, 3)
-  (stage-2 FK joint positions, pelvis at the origin, no translation); see ``policies.jlm``.
+* jlm also returns ``"stage1_pose"`` (B, W, 132) (the stage-1 regressor's pose) and ``"stage1_positions"``
+  (B, W, 22, 3) (stage-1 FK joint positions relative to the head, tracked joints replaced by the input's: the
+  target of the stage-1 loss); ``forward(x, token_mask=...)`` takes AvatarJLM's masked-training mask, bool
+  (B, W, 22) per joint or (B, W, 44) per token. Losses run their own FK on ``"pose"``; see ``policies.jlm``.
 
 Each model class has a ``config`` dataclass (class attribute ``config_class``) and is built with
 ``Model(config)``; ``state_dict`` is the plain PyTorch one. Weight files are
