@@ -107,6 +107,15 @@ def small_agrol() -> AgrolMLP:
     return AgrolMLP(AgrolMLPConfig(latent_dim=32, num_layers=2, window=8)).eval()
 
 
+def test_agrol_mlp_forward_backward() -> None:
+    model = small_agrol().train()
+    x = torch.from_numpy(np.stack([signals(8, 1), signals(8, 2)]))
+    out = model(x)
+    assert out["pose"].shape == (2, 8, 132) and model.output_frames == "all"
+    out["pose"].abs().mean().backward()
+    assert all(p.grad is not None and torch.isfinite(p.grad).all() for p in model.parameters())
+
+
 def test_agrol_mlp_streaming_is_causal_and_equals_batched() -> None:
     model = small_agrol()
     tracker = tracker_for_model(model, "agrol-mlp", batch_size=3)
