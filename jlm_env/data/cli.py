@@ -26,21 +26,23 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "import",
         help="convert every .bvh/.amc/.npz under SRC to DIR/<clip_id>.npz",
         description="Convert every .bvh, .amc (with its .asf) and AMASS .npz under SRC to SMPL-22 clips "
-        "at FPS, "
-        "with floor height and foot contacts, written to DIR/<clip_id>.npz and indexed in DIR/index.json. "
+        "at FPS, with floor height and foot contacts, written to DIR/<clip_id>.npz and indexed in "
+        "DIR/index.json. "
         "Resumable: clips whose source is unchanged are skipped. Bad files are listed at the end; the rest "
         "is kept.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     imp.add_argument("src", type=Path, metavar="SRC", help="folder of motion files (searched recursively)")
     imp.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder")
-    imp.add_argument("--fps", type=float, default=60.0, help="target frame rate")
-    imp.add_argument("--workers", type=int, default=2, help="parallel processes (1 = no pool)")
+    imp.add_argument("--fps", type=float, default=60.0, help="target frame rate (default: %(default)s)")
+    imp.add_argument(
+        "--workers", type=int, default=2, help="parallel processes, 1 = no pool (default: %(default)s)"
+    )
     imp.add_argument(
         "--resample",
         choices=MODES,
         default="slerp",
-        help="slerp: real resampling; stride: keep every round(fps/FPS)-th frame, as the references do",
+        help="slerp: real resampling; stride: keep every round(fps/FPS)-th frame, as the references do "
+        "(default: %(default)s)",
     )
     imp.add_argument(
         "--joint-map",
@@ -57,15 +59,23 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="metres per BVH/ASF unit (default: cgspeed 0.056444 for BVH, 0.0254 / units.length for ASF)",
     )
     imp.add_argument(
-        "--gender", choices=GENDERS, default="neutral", help="target SMPL skeleton for BVH/ASF input"
+        "--gender",
+        choices=GENDERS,
+        default="neutral",
+        help="target SMPL skeleton for BVH/ASF input (default: %(default)s)",
     )
     imp.add_argument(
         "--asf-spine3",
         choices=("lowerneck", "thorax"),
         default="lowerneck",
-        help="ASF bone that drives SMPL Spine3",
+        help="ASF bone that drives SMPL Spine3 (default: %(default)s)",
     )
-    imp.add_argument("--amc-fps", type=float, default=120.0, help="frame rate of AMC files (they store none)")
+    imp.add_argument(
+        "--amc-fps",
+        type=float,
+        default=120.0,
+        help="frame rate of AMC files, which store none (default: %(default)s)",
+    )
     imp.add_argument(
         "--body-model",
         type=Path,
