@@ -40,7 +40,6 @@ class StepPhysics:
 
     def __init__(self) -> None:
         self.replayer = Replayer()
-        self._solver = None
         self._offsets: np.ndarray | None = None
         self._n = 0
 
@@ -52,7 +51,7 @@ class StepPhysics:
         """Pickles the buffers; the MuJoCo model is rebuilt on load (with the same offsets)."""
         state = self.__dict__.copy()
         state["replayer"] = None
-        state["_solver"] = None
+        state["_quat_views"] = None
         return state
 
     def __setstate__(self, state: dict) -> None:
@@ -60,13 +59,19 @@ class StepPhysics:
         self.replayer = Replayer()
         if self._offsets is not None:
             self.replayer.set_offsets(self._offsets)
+        self._quat_views = self._views()
+
+    def _views(self) -> list[np.ndarray]:
+        """Views into MjData's qpos, one per joint quaternion (SMPL order)."""
+        qpos = self.replayer.data.qpos
+        return [qpos[int(c) : int(c) + 4] for c in self.replayer._quat_cols.reshape(-1, 4)[:, 0]]
 
     def begin(self, num_frames: int, floor_height: float) -> None:
         r = self.replayer
         G = len(r.geom_ids)
         self._floor = float(floor_height)
         self._qpos = np.zeros((num_frames, r.model.nq))
-        self._quats = np.zeros((len(r.body_ids), 4))
+        self._quat_views = self._views()
         self._xpos = np.zeros((num_frames, G, 3))
         self._xmat = np.zeros((num_frames, G, 9))
         self._lowest = np.zeros(num_frames)
@@ -77,13 +82,12 @@ class StepPhysics:
     def step(self, k: int, root_translation: np.ndarray, local_rotations: np.ndarray) -> tuple[np.ndarray, float]:
         """Frame k of the episode: returns (contacts (4,) bool in joint order 7, 8, 10, 11, penetration m)."""
         r = self.replayer
-        qpos = self._qpos[k]
-        self._fill_qpos(qpos, root_translation, local_rotations)
         d = r.data
-        d.qpos[:] = qpos
+        self._fill_qpos(root_translation, local_rotations)
+        self._qpos[k] = d.qpos
         mujoco.mj_kinematics(r.model, d)
         xpos, xmat = d.geom_xpos[r.geom_ids], d.geom_xmat[r.geom_ids]
-        bottom = r._bottoms(xpos, xmat)  # the replayer's exact bottom heights (same formula as replay())
+        bottom = r.geom_bottoms(xpos, xmat)  # the replayer's exact bottom heights (same formula as replay())
         self._xpos[k] = xpos
         self._xmat[k] = xmat
         lowest = float(bottom.min())
@@ -94,30 +98,25 @@ class StepPhysics:
         self._n = k + 1
         return feet[CONTACT_ORDER] < CONTACT_HEIGHT, max(0.0, -lowest)
 
-    def _fill_qpos(self, qpos: np.ndarray, trans: np.ndarray, local: np.ndarray) -> None:
-        """``Replayer.qpos_from_pose`` for one frame, with MuJoCo's own matrix -> quaternion (C, per joint)
-        instead of scipy's batched one, which costs ~10x more for a single frame. Same layout; a quaternion
-        may differ from scipy's in sign only (the same rotation)."""
+    def _fill_qpos(self, trans: np.ndarray, local: np.ndarray) -> None:
+        """``Replayer.qpos_from_pose`` for one frame, written into ``data.qpos`` with MuJoCo's own
+        matrix -> quaternion per joint (batched numpy costs more for a single frame). Same layout; a
+        quaternion may differ from the batched one in sign only (the same rotation)."""
         r = self.replayer
+        qpos = r.data.qpos
         qpos[r._root_pos_cols] = trans
         qpos[r._root_pos_cols[2]] -= self._floor
         flat = np.ascontiguousarray(local, dtype=np.float64).reshape(len(local), 9)
-        quats = self._quats
-        for j in range(len(flat)):
-            mujoco.mju_mat2Quat(quats[j], flat[j])
-        qpos[r._quat_cols] = quats.reshape(-1)
+        for view, mat in zip(self._quat_views, flat):
+            mujoco.mju_mat2Quat(view, mat)
 
     def episode(self, fps: float, residual: bool = True) -> EpisodeReplay:
         """The arrays of the frames stepped so far (and the root residual over them)."""
         n = self._n
         force = None
         if residual:
-            from jlm_env.physics.residual import ResidualSolver
-
-            if self._solver is None:
-                self._solver = ResidualSolver(self.replayer.model)
             points = self.replayer.support_points(self._xpos[:n], self._xmat[:n])
-            force = self._solver.solve(self._qpos[:n], points, fps).force
+            force = self.replayer.residual_solver.solve(self._qpos[:n], points, fps).force
         foot = self._foot[:n]
         return EpisodeReplay(fps=float(fps), body_weight=self.replayer.body_weight, lowest_height=self._lowest[:n].copy(),
                              foot_height=np.stack([foot[:, :2].min(axis=1), foot[:, 2:].min(axis=1)], axis=1),
