@@ -118,3 +118,16 @@ def test_cli_import_and_info(mixed: Path, tmp_path: Path, capsys) -> None:
     with pytest.raises(SystemExit):
         main(["data", "import", "--help"])
     assert "--paper-mode" in capsys.readouterr().out
+
+
+def test_two_imports_into_one_folder_keep_both(mixed: Path, tmp_path: Path) -> None:
+    """Two imports that started from the same (empty) index, e.g. two splits loaded at once: the second
+    save merges with the first one's index on disk instead of overwriting it."""
+    out = tmp_path / "shared"
+    first = import_folder(mixed, out, workers=1, progress=False, only=["bvh/09_03.bvh"])
+    stale = DatasetIndex(out, DatasetIndex.load(out).options, {})  # what a concurrent importer had read
+    stale.save_merged({"x": {"frames": 1, "fps": 60.0, "source": "s"}})
+    assert set(DatasetIndex.load(out).clips) == {"x", *first.imported}
+    (out / "index.json").write_text("{not json")
+    again = import_folder(mixed, out, workers=1, progress=False, only=["bvh/09_08.bvh"])
+    assert again.imported == ["bvh__09_08"] and set(DatasetIndex.load(out).clips) == {"bvh__09_08"}

@@ -7,6 +7,7 @@ contacts set), in parallel, resumably, keeping good clips when some files are ba
 
 from __future__ import annotations
 
+import fcntl
 import json
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field
@@ -120,6 +121,23 @@ class DatasetIndex:
             self.root / INDEX_NAME,
             {"version": INDEX_VERSION, "options": self.options, "clips": dict(sorted(self.clips.items()))},
         )
+
+    def save_merged(self, updates: dict[str, dict[str, Any]]) -> Path:
+        """Add ``updates`` to the index on disk (re-read under a lock) and write it: several processes
+        importing into one folder (e.g. two splits into the cache) do not drop each other's clips."""
+        self.root.mkdir(parents=True, exist_ok=True)
+        with open(self.root / ".index.lock", "a") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            try:
+                try:
+                    disk = DatasetIndex.load(self.root)
+                    base = disk.clips if disk.options == self.options else {}
+                except (FileNotFoundError, ValueError):
+                    base = {}
+                self.clips = {**base, **self.clips, **updates}
+                return self.save()
+            finally:
+                fcntl.flock(lock, fcntl.LOCK_UN)
 
     def clip_path(self, clip_id: str) -> Path:
         return self.root / f"{clip_id}.npz"
@@ -264,9 +282,10 @@ def import_folder(
         index = DatasetIndex.load(out)
         if index.options != opts:
             index = DatasetIndex(out, opts, {})  # other options: everything is redone
-    except FileNotFoundError:
+    except (FileNotFoundError, ValueError):  # none yet, or unreadable: rebuilt from the files converted now
         index = DatasetIndex(out, opts, {})
     report = ImportReport(out)
+    updates: dict[str, dict[str, Any]] = {}
     jobs: list[tuple[str, str, str]] = []
     seen: dict[str, Path] = {}
     for rel in rels:
@@ -299,10 +318,10 @@ def import_folder(
             )
             report.failed[source] = msg if source in msg else f"{source}: {msg}"
         else:
-            index.clips[cid] = result
+            index.clips[cid] = updates[cid] = result
             report.imported.append(cid)
             if len(report.imported) % 25 == 0:
-                index.save()  # progress survives a crash
+                index.save_merged(updates)  # progress survives a crash
 
     bar = tqdm(total=len(jobs), desc=f"import {src.name}", unit="file", disable=not progress or not jobs)
     if workers <= 1 or len(jobs) <= 1:
@@ -323,7 +342,7 @@ def import_folder(
                     done(cid, source, err)
                 bar.update()
     bar.close()
-    index.save()
+    index.save_merged(updates)
     return report
 
 
@@ -409,9 +428,8 @@ def load_split(
             f"protocol {protocol} ({split}): {len(report.failed)} file(s) failed to import:\n"
             + "\n".join(f"  {k}: {v}" for k, v in sorted(report.failed.items()))
         )
-    index = DatasetIndex.load(cache)
     clips = [
-        index.load_clip(clip_id_for(r))
+        MotionClip.load(cache / f"{clip_id_for(r)}.npz")
         for r in tqdm(rels, desc=f"load {protocol}/{split}", unit="clip", disable=not progress)
     ]
     for c in clips:
