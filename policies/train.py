@@ -45,6 +45,8 @@ from policies.data import WindowBatches, WindowConfig, to_device
 from policies.losses import loss_for, make_targets
 
 #: metrics written to val.csv (the first one picks the best checkpoint).
+#: consecutive non-finite steps tolerated (skipped) before training stops with an error.
+MAX_BAD_STEPS = 10
 VAL_METRICS: tuple[str, ...] = ("MPJPE", "MPJRE", "Jitter", "MPJVE", "H-PE", "U-PE", "L-PE")
 
 
@@ -328,7 +330,7 @@ def train(cfg: TrainConfig, train_clips: Sequence[MotionClip] | None = None,
         if master:
             payload = {"model": raw_model.state_dict(), "optimizer": optimizer.state_dict(),
                        "scheduler": scheduler.state_dict(), "step": step, "best": best, "elapsed_s": elapsed,
-                       "rng": rngs, "sampler": {"seed": cfg.seed, "step": step}, "train_config": asdict(cfg)}  # fmt: skip
+                       "skipped": skipped, "rng": rngs, "sampler": {"seed": cfg.seed, "step": step}, "train_config": asdict(cfg)}  # fmt: skip
             atomic_write(ckpt_path, lambda f: torch.save(payload, f))
 
     def export(path: Path, metrics: dict[str, float] | None) -> None:
@@ -339,6 +341,7 @@ def train(cfg: TrainConfig, train_clips: Sequence[MotionClip] | None = None,
     bar = tqdm(total=cfg.steps, initial=step, desc=f"train {cfg.model_spec}", disable=not (progress and master),
                dynamic_ncols=True)  # fmt: skip
     t_start, last_metrics, stopped_early = time.perf_counter() - elapsed, None, False
+    skipped, bad_steps = (int(ck.get("skipped", 0)) if resume and ckpt_path.exists() else 0), 0
     for batch in loader:
         batch = to_device(batch, device)
         x = batch["signal"]
@@ -352,15 +355,23 @@ def train(cfg: TrainConfig, train_clips: Sequence[MotionClip] | None = None,
         loss, terms = loss_fn(outputs, make_targets(batch))
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
-        if cfg.grad_clip > 0:
-            nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
-        optimizer.step()
+        # The norm is taken after DDP's all-reduce, so every rank takes the same decision.
+        grad_norm = nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip if cfg.grad_clip > 0 else math.inf)
+        if torch.isfinite(grad_norm):
+            optimizer.step()
+            bad_steps = 0
+        else:  # a non-finite loss or gradient: skip this update rather than poison the weights
+            skipped, bad_steps = skipped + 1, bad_steps + 1
+            if bad_steps > MAX_BAD_STEPS:
+                raise FloatingPointError(f"{cfg.model_spec}: {bad_steps} consecutive steps with a non-finite "
+                                         f"loss/gradient (last at step {step + 1}); try a lower --lr or no --bf16")  # fmt: skip
         scheduler.step()
         step += 1
         elapsed = time.perf_counter() - t_start
         bar.update(1)
         if master and (step % cfg.log_every == 0 or step == cfg.steps):
             row = {"step": step, "loss": loss.item(), "lr": scheduler.get_last_lr()[0], "elapsed_s": elapsed,
+                   "grad_norm": grad_norm.item(), "skipped": skipped,
                    **{k: v.item() for k, v in terms.items()}}  # fmt: skip
             train_log.write(row)
             if tb is not None:
