@@ -296,6 +296,12 @@ def test_sync_and_async_vector_envs() -> None:
     sync.close()
     assert ep_sync >= 4 and ep_sync == ep_async  # 11 steps per episode, NEXT_STEP autoreset in between
     np.testing.assert_array_equal(r_sync, r_async)
+    same = gym.vector.SyncVectorEnv(fns, autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
+    same.reset(seed=[0, 1])
+    for _ in range(11):
+        _, _, _, truncated, info = same.step(same.action_space.sample())
+    assert truncated.all() and (info["final_info"]["metrics"]["MPJPE"] > 10).all()
+    same.close()
 
 
 def test_thousands_of_random_steps_and_resets_do_not_grow_memory() -> None:

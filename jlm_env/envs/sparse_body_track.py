@@ -22,7 +22,9 @@ evaluation harness's functions on the whole episode, in their units: :data:`jlm_
 ``ground_truth_metrics`` (the same functions on the ground truth itself: its jitter, ground, skate) and
 ``record`` (an :class:`EpisodeRecord` with every predicted and ground-truth array).
 
-Vector envs: Gymnasium's default autoreset mode (NEXT_STEP) works: the step after a done step resets.
+Vector envs (Sync and Async): both autoreset modes work. NEXT_STEP (Gymnasium's default): the step after
+a done step resets that env and returns its first observation (the action is ignored). SAME_STEP: the
+done step resets at once; the last step's info (metrics, record) is under ``info["final_info"]``.
 """
 
 from __future__ import annotations
