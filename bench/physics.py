@@ -7,8 +7,8 @@ CMU test clip's ground truth against itself (the floor a tracker can reach), per
 
 from __future__ import annotations
 
-import numpy as np
 import mujoco
+import numpy as np
 
 from bench.common import best_time, write_result
 from jlm_env.metrics.physical import physical_metrics
@@ -29,7 +29,13 @@ def _motion() -> tuple[str, np.ndarray, np.ndarray, np.ndarray, float]:
         # A walk: feet on the floor in every frame, so the residual solves its NNLS on every frame (the
         # costly case); else the longest clip.
         clip = next((c for c in clips if c.clip_id == BENCH_CLIP), clips[0])[:FRAMES]
-        return f"cmu {clip.clip_id}", clip.root_translation, clip.local_rotations, clip.offsets, clip.floor_height or 0.0
+        return (
+            f"cmu {clip.clip_id}",
+            clip.root_translation,
+            clip.local_rotations,
+            clip.offsets,
+            clip.floor_height or 0.0,
+        )
     except (ImportError, FileNotFoundError) as err:
         print(f"physics bench: no CMU data ({err}); using a synthetic motion")
     t = np.arange(FRAMES) / 60.0

@@ -5,8 +5,8 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 import pytest
-
 from conftest import make_synthetic_clip
+
 from jlm_env.metrics.kinematic import jitter, kinematic_metrics, mpjve
 from jlm_env.metrics.physical import physical_metrics
 from jlm_env.physics.replay import Replayer
@@ -37,7 +37,15 @@ def test_ground_truth_against_itself_is_error_free(replayer: Replayer) -> None:
     clip = make_synthetic_clip(90, seed=2)
     kin = kinematic_metrics(clip.joint_positions, clip.joint_positions, clip.local_rotations,
                             clip.local_rotations, floor=0.0)  # fmt: skip
-    for key in ("MPJRE", "MPJPE", "MPJVE", "H-PE", "U-PE", "L-PE", "Root-PE"):  # errors (Skate, Jitter: motion)
+    for key in (
+        "MPJRE",
+        "MPJPE",
+        "MPJVE",
+        "H-PE",
+        "U-PE",
+        "L-PE",
+        "Root-PE",
+    ):  # errors (Skate, Jitter: motion)
         assert kin[key] == pytest.approx(0.0, abs=1e-9), key
     trans, rot = standing_clip(replayer)
     gt = replayer.replay(trans, rot, 0.0, FPS)

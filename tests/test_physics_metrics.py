@@ -7,8 +7,16 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from jlm_env.metrics.physical import (UNITS, contact_scores, floating, foot_skate, penetration, physical_metrics,
-                                      residual_summary, skate_ratio)  # fmt: skip
+from jlm_env.metrics.physical import (
+    UNITS,
+    contact_scores,
+    floating,
+    foot_skate,
+    penetration,
+    physical_metrics,
+    residual_summary,  # fmt: skip
+    skate_ratio,
+)
 
 
 @dataclass

@@ -5,8 +5,8 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 import pytest
-
 from conftest import make_synthetic_clip
+
 from jlm_env.metrics.physical import FOOT_OF_GEOM as METRIC_FOOT_OF_GEOM
 from jlm_env.physics import mjcf
 from jlm_env.physics.replay import FOOT_OF_GEOM, Replayer, default_model_path
@@ -55,7 +55,9 @@ def test_qpos_places_bodies_at_fk_joint_positions(replayer: Replayer) -> None:
     for t in (0, 11, 19):
         d.qpos[:] = qpos[t]
         mujoco.mj_kinematics(m, d)
-        np.testing.assert_allclose(d.xpos[replayer.body_ids] + [0, 0, floor], clip.joint_positions[t], atol=1e-9)
+        np.testing.assert_allclose(
+            d.xpos[replayer.body_ids] + [0, 0, floor], clip.joint_positions[t], atol=1e-9
+        )
         np.testing.assert_allclose(d.xmat[replayer.body_ids].reshape(22, 3, 3), clip.global_rotations[t],
                                    atol=1e-9)  # fmt: skip
     trans, rot = replayer.pose_from_qpos(qpos, floor)
@@ -82,7 +84,9 @@ def test_set_offsets_uses_the_clip_skeleton_and_moves_shapes() -> None:
     assert abs(abs(axis @ bone) / np.linalg.norm(bone) - 1.0) < 0.01
     assert not np.allclose(m.geom_quat[g], rest_axis)
     # Analytic bottoms and MuJoCo's collision distances agree on the moved (scaled) shapes too.
-    res = rep.replay(clip.root_translation - [0, 0, 0.03], clip.local_rotations, 0.0, clip.fps, residual=False)
+    res = rep.replay(
+        clip.root_translation - [0, 0, 0.03], clip.local_rotations, 0.0, clip.fps, residual=False
+    )
     for t in range(5):
         geom, dist, _ = res.contacts_at(t)
         for k in np.unique(geom):

@@ -6,8 +6,8 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 import pytest
-
 from conftest import make_synthetic_clip
+
 from jlm_env.physics.replay import FOOT_GEOMS, Replayer
 from jlm_env.physics.residual import ResidualSolver, quat_velocity
 
@@ -33,7 +33,9 @@ def test_frame_and_replay_agree(replayer: Replayer, clip) -> None:
         np.testing.assert_allclose(fr.foot_geom_xy, res.foot_geom_xy[t], atol=1e-12)
         geom, dist, pos = res.contacts_at(t)
         np.testing.assert_array_equal(np.sort(fr.contact_geom), np.sort(geom))
-        np.testing.assert_allclose(np.sort(fr.contact_dist), np.sort(dist), atol=1e-12)
+        order, fr_order = np.argsort(dist), np.argsort(fr.contact_dist)
+        np.testing.assert_allclose(fr.contact_dist[fr_order], dist[order], atol=1e-12)
+        np.testing.assert_allclose(fr.contact_pos[fr_order], pos[order], atol=1e-12)
     assert [res.geom_names[c] for c in replayer.foot_cols] == list(FOOT_GEOMS)
 
 
@@ -80,7 +82,9 @@ def test_vectorised_velocities_match_mj_differentiate_pos(replayer: Replayer, cl
 
 def test_support_points_lie_on_the_geoms(replayer: Replayer, clip) -> None:
     """The lowest support point of each frame is the analytic lowest height (boxes and capsules)."""
-    res = replayer.replay(clip.root_translation[:10], clip.local_rotations[:10], 0.0, clip.fps, residual=False)
+    res = replayer.replay(
+        clip.root_translation[:10], clip.local_rotations[:10], 0.0, clip.fps, residual=False
+    )
     qpos = replayer.qpos_from_pose(clip.root_translation[:10], clip.local_rotations[:10])
     m, d = replayer.model, replayer.data
     for t in (0, 9):

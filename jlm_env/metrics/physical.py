@@ -46,12 +46,18 @@ def penetration_depth(lowest_height: np.ndarray) -> np.ndarray:
     return np.maximum(0.0, -np.asarray(lowest_height, dtype=np.float64))
 
 
-def penetration(lowest_height: np.ndarray, threshold: float = PENETRATION_THRESHOLD) -> tuple[float, float, float]:
+def penetration(
+    lowest_height: np.ndarray, threshold: float = PENETRATION_THRESHOLD
+) -> tuple[float, float, float]:
     """(mean cm, 95th percentile cm, % of frames deeper than ``threshold``) of the per-frame depth."""
     depth = penetration_depth(lowest_height)
     if depth.size == 0:
         return float("nan"), float("nan"), float("nan")
-    return float(depth.mean() * CM), float(np.percentile(depth, 95) * CM), float((depth > threshold).mean() * 100)
+    return (
+        float(depth.mean() * CM),
+        float(np.percentile(depth, 95) * CM),
+        float((depth > threshold).mean() * 100),
+    )
 
 
 def floating(lowest_height: np.ndarray, gt_contact: np.ndarray) -> float:
@@ -69,7 +75,9 @@ def foot_contact(foot_height: np.ndarray, height: float = CONTACT_HEIGHT) -> np.
     return np.asarray(foot_height) < height
 
 
-def _lowest_geom_motion(foot_geom_height: np.ndarray, foot_geom_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _lowest_geom_motion(
+    foot_geom_height: np.ndarray, foot_geom_xy: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Per foot and frame step t -> t+1: the foot's height at t and the horizontal displacement (m) of the
     geom that is lowest at t (the part that touches, which should not slide). Shapes (T-1, 2)."""
     h = np.asarray(foot_geom_height, dtype=np.float64)
@@ -92,7 +100,9 @@ def _per_foot_min(foot_geom_height: np.ndarray) -> np.ndarray:
     return np.stack([h[:, foot == f].min(axis=1) for f in (0, 1)], axis=1)
 
 
-def foot_skate(foot_geom_height: np.ndarray, foot_geom_xy: np.ndarray, height: float = CONTACT_HEIGHT) -> float:
+def foot_skate(
+    foot_geom_height: np.ndarray, foot_geom_xy: np.ndarray, height: float = CONTACT_HEIGHT
+) -> float:
     """Mean horizontal slip (cm/frame) of the touching foot geom over steps where the foot is in floor contact
     (below ``height``) at both ends; NaN without such steps."""
     _, disp = _lowest_geom_motion(foot_geom_height, foot_geom_xy)
@@ -134,7 +144,12 @@ def residual_summary(residual_force: np.ndarray, body_weight: float,
     if r.size == 0:
         return (float("nan"),) * 4
     pct = r / body_weight * 100
-    return float(r.mean()), float(pct.mean()), float(np.percentile(pct, 95)), float((pct > threshold * 100).mean() * 100)
+    return (
+        float(r.mean()),
+        float(pct.mean()),
+        float(np.percentile(pct, 95)),
+        float((pct > threshold * 100).mean() * 100),
+    )
 
 
 def physical_metrics(pred: ReplayArrays, gt: ReplayArrays, fps: float | None = None,

@@ -3,5 +3,12 @@
 from jlm_env.physics.replay import FOOT_GEOMS, FrameResult, Replayer, ReplayResult, default_model_path
 from jlm_env.physics.residual import ResidualResult, ResidualSolver
 
-__all__ = ["FOOT_GEOMS", "FrameResult", "Replayer", "ReplayResult", "ResidualResult", "ResidualSolver",
-           "default_model_path"]
+__all__ = [
+    "FOOT_GEOMS",
+    "FrameResult",
+    "ReplayResult",
+    "Replayer",
+    "ResidualResult",
+    "ResidualSolver",
+    "default_model_path",
+]

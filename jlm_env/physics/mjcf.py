@@ -151,9 +151,9 @@ def build_model(total_mass: float = TOTAL_MASS, density_scale: float = 1.0) -> m
             body.add("joint", name=name, type="ball")
         bodies.append(body)
         for s in shapes[j]:
-            kw = dict(name=s["name"], type=s["type"], size=_r(s["size"], 4),
-                      density=round(s["density"] * density_scale, 3),
-                      material="skin" if j in (15, 20, 21) or s["type"] == "box" and j in (0,) else "limb")  # fmt: skip
+            skin = j in (0, 15, 20, 21)  # pelvis, head and hands in skin colour, limbs and trunk in blue
+            kw = {"name": s["name"], "type": s["type"], "size": _r(s["size"], 4),
+                  "density": round(s["density"] * density_scale, 3), "material": "skin" if skin else "limb"}  # fmt: skip
             if "fromto" in s:
                 kw["fromto"] = _r(s["fromto"], 4)
             else:

@@ -71,7 +71,9 @@ class FrameResult:
     contact_geom: np.ndarray  # (n,) index into Replayer.geom_names of each floor contact (within 5 cm)
     contact_dist: np.ndarray  # (n,) signed distance (negative = penetration)
     contact_pos: np.ndarray  # (n, 3)
-    site_xpos: dict[str, np.ndarray] = field(default_factory=dict)  # sites' world positions (floor-shifted back)
+    site_xpos: dict[str, np.ndarray] = field(
+        default_factory=dict
+    )  # sites' world positions (floor-shifted back)
 
 
 @dataclass
@@ -275,9 +277,12 @@ class Replayer:
         corners = xpos[..., b, None, :] + np.einsum("...gij,gkj->...gki", R[..., b, :, :],
                                                      _BOX_CORNERS[None] * size[b, None, :])  # fmt: skip
         axis = R[..., c, :, :][..., 2] * size[c, 1, None]
-        caps = np.stack([xpos[..., c, :] + axis, xpos[..., c, :] - axis], axis=-2) - size[c, 0, None, None] * down
+        caps = (
+            np.stack([xpos[..., c, :] + axis, xpos[..., c, :] - axis], axis=-2)
+            - size[c, 0, None, None] * down
+        )
         sph = (xpos[..., s, :] - size[s, 0, None] * down)[..., None, :]
-        flat = lambda a: a.reshape(lead + (-1, 3))  # noqa: E731
+        flat = lambda a: a.reshape(lead + (-1, 3))
         return np.concatenate([flat(corners), flat(caps), flat(sph)], axis=-2)
 
     def frame(self, root_translation: np.ndarray, local_rotations: np.ndarray,
@@ -297,7 +302,7 @@ class Replayer:
         qpos[self._root_pos_cols[2]] -= float(floor_height)
         flat = rot.reshape(NUM_JOINTS, 9)
         for j, a in enumerate(self._quat_adr):
-            mujoco.mju_mat2Quat(qpos[a: a + 4], flat[j])
+            mujoco.mju_mat2Quat(qpos[a : a + 4], flat[j])
         mujoco.mj_kinematics(m, d)
         mujoco.mj_collision(m, d)
         xpos, xmat = d.geom_xpos[self.geom_ids], d.geom_xmat[self.geom_ids]
@@ -379,6 +384,9 @@ class Replayer:
             contact_frame=frame, contact_geom=geom, contact_dist=dist, contact_pos=pos, qpos=qpos)  # fmt: skip
         if residual:
             res = self.residual_solver.solve(qpos, self.support_points(xpos, xmat), fps)
-            result.residual_force, result.residual_torque, result.root_force = res.force, res.torque, res.root_force
+            result.residual_force, result.residual_torque, result.root_force = (
+                res.force,
+                res.torque,
+                res.root_force,
+            )
         return result
-

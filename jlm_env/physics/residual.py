@@ -97,7 +97,9 @@ class ResidualSolver:
 
     def __init__(self, model: mujoco.MjModel) -> None:
         if model.nq != 7 + 4 * (NUM_JOINTS - 1) or model.jnt_type[0] != mujoco.mjtJoint.mjJNT_FREE:
-            raise ValueError("the residual needs the SMPL humanoid: a free root joint first, then ball joints")
+            raise ValueError(
+                "the residual needs the SMPL humanoid: a free root joint first, then ball joints"
+            )
         self.model = model
         self.data = mujoco.MjData(model)
         self.root_body = int(model.jnt_bodyid[0])
