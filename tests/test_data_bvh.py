@@ -185,3 +185,15 @@ def test_cmu_trials_frames_and_scale(cmu_trials) -> None:
         assert not np.allclose(clip.local_rotations[0], np.eye(3))  # no T-pose/zero frame left at the start
         z = clip.joint_positions[:, 15, 2]
         assert 1.0 < np.median(z) < 2.1
+
+
+def test_trim_zero_length_after_tpose(tmp_path: Path) -> None:
+    one = TINY.replace("Frames: 2", "Frames: 1").replace("0 0 0 0 0 0 0 0 0 0 0\n", "")
+    with pytest.raises(MotionImportError, match=r"t.bvh: only 1 frame\(s\): nothing left after the T-pose"):
+        trim_cgspeed(read_bvh(write(tmp_path, one)))
+    # Frame 1 of TINY is all zero: nothing but zero frames after the T-pose.
+    with pytest.raises(MotionImportError, match="every frame after the T-pose is all zero"):
+        trim_cgspeed(read_bvh(write(tmp_path, TINY)))
+    three = TINY.replace("Frames: 2", "Frames: 3") + "1 0 0 0 0 0 0 0 0 0 0\n"
+    kept = trim_cgspeed(read_bvh(write(tmp_path, three)))
+    assert kept.num_frames == 1 and kept.metadata["dropped_leading_frames"] == 2
