@@ -45,8 +45,12 @@ def constant_action() -> np.ndarray:
     return rotations_to_pose(local)
 
 
-def env_rate(clips: list, wrapped: bool, **kwargs: Any) -> tuple[float, int, list]:
-    """Steps/s over every clip played whole; also returns the episode records (for the replay path)."""
+def env_rate(clips: list, wrapped: bool, **kwargs: Any) -> dict[str, Any]:
+    """Every clip played whole, twice (the second pass finds the ground truth's results cached).
+
+    Returns steps/s over everything (``overall``), over the steps before each episode's last one
+    (``per_step``: the O(1) work), the mean cost of the last step (``episode_end_ms``: the episode's
+    metrics), the second pass's overall rate, and the first pass's episode records."""
     import gymnasium as gym
 
     import jlm_env  # noqa: F401
@@ -54,19 +58,29 @@ def env_rate(clips: list, wrapped: bool, **kwargs: Any) -> tuple[float, int, lis
     env = gym.make("SparseBodyTrack-v0", clips=clips, **kwargs)
     target = env if wrapped else env.unwrapped
     action = constant_action()
-    records, steps, elapsed = [], 0, 0.0
-    for clip in tqdm(clips, desc=f"env {kwargs}", leave=False):
-        target.reset(seed=0, options={"clip_id": clip.clip_id})
-        t0 = time.perf_counter()
-        while True:
+    out: dict[str, Any] = {}
+    for rep in (1, 2):
+        records, steps, t_steps, t_end = [], 0, 0.0, 0.0
+        for clip in tqdm(clips, desc=f"env {kwargs} pass {rep}", leave=False):
+            target.reset(seed=0, options={"clip_id": clip.clip_id})
+            n = clip.num_frames - 1
+            t0 = time.perf_counter()
+            for _ in range(n - 1):
+                target.step(action)
+            t1 = time.perf_counter()
             _, _, terminated, truncated, info = target.step(action)
-            steps += 1
-            if terminated or truncated:
-                break
-        elapsed += time.perf_counter() - t0
-        records.append(info["record"])
+            t_end += time.perf_counter() - t1
+            t_steps += t1 - t0
+            steps += n
+            assert truncated and not terminated
+            records.append(info["record"])
+        if rep == 1:
+            out.update(overall=round(steps / (t_steps + t_end), 1), per_step=round((steps - len(clips)) / t_steps, 1),
+                       episode_end_ms=round(t_end / len(clips) * 1e3, 2), steps=steps, records=records)  # fmt: skip
+        else:
+            out["overall_gt_cached"] = round(steps / (t_steps + t_end), 1)
     env.close()
-    return steps / elapsed, steps, records
+    return out
 
 
 def replay_rate(records: list, residual: bool) -> float:
@@ -89,17 +103,25 @@ def main() -> None:
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})  # one core
     clips, source = _clips()
-    results: dict[str, Any] = {"data": source, "clips": len(clips), "cores_used": 1}
-    full, steps, records = env_rate(clips, wrapped=False)
-    results["frames"] = steps
-    results["env_steps_per_s_physics_residual"] = round(full, 1)
-    results["env_steps_per_s_physics_no_residual"] = round(env_rate(clips, False, physics_residual=False)[0], 1)
-    results["env_steps_per_s_kinematic_only"] = round(env_rate(clips, False, physics=False)[0], 1)
-    results["env_steps_per_s_gym_make_wrappers"] = round(env_rate(clips, True)[0], 1)
-    results["replay_frames_per_s_residual"] = round(replay_rate(records, True), 1)
-    results["replay_frames_per_s_no_residual"] = round(replay_rate(records, False), 1)
-    results["ratio_env_to_replay_residual"] = round(full / results["replay_frames_per_s_residual"], 3)
+    results: dict[str, Any] = {"data": source, "clips": len(clips), "cores_used": 1, "goal_steps_per_s": 5000}
+    configs = {
+        "physics_residual": (False, {}),
+        "physics_no_residual": (False, {"physics_residual": False}),
+        "kinematic_only": (False, {"physics": False}),
+        "physics_residual_gym_make_wrappers": (True, {}),
+    }
+    records = None
+    for name, (wrapped, kwargs) in configs.items():
+        r = env_rate(clips, wrapped, **kwargs)
+        records = records or r.pop("records")
+        r.pop("records", None)
+        results["frames"] = r.pop("steps")
+        results[f"env_{name}"] = r
+    replay_res = replay_rate(records, True)
+    replay_nores = replay_rate(records, False)
+    results["replay_frames_per_s_residual"] = round(replay_res, 1)
+    results["replay_frames_per_s_no_residual"] = round(replay_nores, 1)
+    results["ratio_env_to_replay_residual"] = round(results["env_physics_residual"]["overall"] / replay_res, 3)
     results["ratio_env_to_replay_no_residual"] = round(
-        results["env_steps_per_s_physics_no_residual"] / results["replay_frames_per_s_no_residual"], 3)
-    results["goal_steps_per_s"] = 5000
+        results["env_physics_no_residual"]["overall"] / replay_nores, 3)
     write_result("env", results)
