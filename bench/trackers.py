@@ -101,7 +101,8 @@ def main() -> None:
                 entry = {"ms_per_frame_median": round(statistics.median(wall), 3),
                          "ms_per_frame_mean": round(statistics.fmean(wall), 3),
                          "cpu_ms_per_frame_median": round(statistics.median(cpu), 3),
-                         "frames": n, "window": tracker.window, "weights": weights}  # fmt: skip
+                         "frames": n, "window": tracker.window, "weights": weights,
+                         "load_average_1min": round(os.getloadavg()[0], 2)}  # fmt: skip
                 if dtype == "fp32":
                     fp32_poses = poses
                 elif spec != "tpose":

@@ -19,6 +19,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from jlm_env.signals import SIGNAL_DIM
+from policies.base import full_precision
 
 
 @dataclass
@@ -74,4 +75,8 @@ class AgrolMLP(nn.Module):
         if x.dim() != 3 or x.shape[1:] != (c.window, c.input_dim):
             raise ValueError(f"AGRoL-MLP: expected input (B, {c.window}, {c.input_dim}) (a fixed window), "
                              f"got {tuple(x.shape)}")  # fmt: skip
-        return {"pose": self.output_fc(self.motion_mlp(self.input_fc(x)))}
+        with full_precision(x):
+            h = self.input_fc(x.float())
+        h = self.motion_mlp(h)  # bf16 under an autocast
+        with full_precision(h):
+            return {"pose": self.output_fc(h.float())}

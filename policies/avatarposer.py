@@ -3,7 +3,7 @@
 Linear(54 -> 256); 3 post-norm encoder layers (d 256, 8 heads, feed-forward 2048, dropout 0.1, no positional
 encoding); the last frame's feature feeds ``stabilizer`` (root orientation 6D) and
 ``joint_rotation_decoder`` (21 local 6D). About 4.1 M parameters, parameter names as released
-(conventions.md section 9). The paper's IK refinement is not in the released code and not here.
+(conventions.md section 9). Under a bf16 autocast only the encoder runs in bf16. The paper's IK refinement is not in the released code and not here.
 """
 
 from __future__ import annotations
@@ -14,6 +14,7 @@ import torch
 from torch import nn
 
 from jlm_env.signals import SIGNAL_DIM
+from policies.base import full_precision
 
 
 @dataclass
@@ -49,5 +50,9 @@ class AvatarPoser(nn.Module):
     def forward(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
         if x.dim() != 3 or x.shape[-1] != self.config.input_dim:
             raise ValueError(f"AvatarPoser: expected input (B, W, {self.config.input_dim}), got {tuple(x.shape)}")
-        h = self.transformer_encoder(self.linear_embedding(x))[:, -1]
-        return {"pose": torch.cat([self.stabilizer(h), self.joint_rotation_decoder(h)], dim=-1)}
+        with full_precision(x):
+            h = self.linear_embedding(x.float())
+        h = self.transformer_encoder(h)[:, -1]  # bf16 under an autocast
+        with full_precision(h):
+            h = h.float()
+            return {"pose": torch.cat([self.stabilizer(h), self.joint_rotation_decoder(h)], dim=-1)}

@@ -110,6 +110,13 @@ class Tracker(ABC):
         return f"{type(self).__name__}(name={self.name!r}, window={self.window}, causal={self.causal})"
 
 
+def full_precision(x: torch.Tensor) -> contextlib.AbstractContextManager:
+    """Autocast off on ``x``'s device: models keep their small input and output layers in fp32 under a
+    bf16 autocast, because raw world positions (metres) and 6D outputs lose millimetres in bf16's 8-bit
+    mantissa while those layers cost little."""
+    return torch.autocast(device_type=x.device.type, enabled=False)
+
+
 def autocast(device: torch.device, bf16: bool) -> contextlib.AbstractContextManager:
     """bf16 autocast on the model's device when asked, else nothing."""
     if not bf16:

@@ -18,6 +18,8 @@ streaming tracker (``policies.streaming``) computes them once per frame; ``small
 embedding after the first spatial layer so that this layer is per-frame work too (cached); ``paper`` adds
 both embeddings before the first layer, as released.
 
+Under a bf16 autocast only the encoder (step 4) runs in bf16; the per-frame parts and the head stay fp32.
+
 Output of ``forward`` (see ``policies.base``): ``pose`` (B, W, 132), ``stage1_pose`` (B, W, 132),
 ``stage1_positions`` (B, W, 22, 3).
 """
@@ -34,6 +36,7 @@ from jlm_env.rotations import (matrix_to_rot6d_torch, quat_to_matrix_torch, rot6
                                rot6d_to_matrix_torch)  # fmt: skip
 from jlm_env.signals import SIGNAL_DIM
 from jlm_env.skeleton import HEAD, NUM_JOINTS, PARENTS, TRACKED, Skeleton, forward_kinematics_torch
+from policies.base import full_precision
 
 POSE_DIM = NUM_JOINTS * 6  # 132
 NUM_TOKENS = 2 * NUM_JOINTS + 1  # 45: positions, rotations, input token (last)
@@ -326,6 +329,9 @@ class AvatarJLM(nn.Module):
     def forward(self, x: torch.Tensor, token_mask: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
         if x.dim() != 3 or x.shape[-1] != SIGNAL_DIM:
             raise ValueError(f"AvatarJLM: expected input (B, W, {SIGNAL_DIM}), got {tuple(x.shape)}")
-        tokens, s1 = self.frame_tokens(x, token_mask)
-        pose = self.regress(self.encode(tokens))
+        with full_precision(x):  # per-frame parts in fp32 even under a bf16 autocast (see policies.base)
+            tokens, s1 = self.frame_tokens(x.float(), token_mask)
+        features = self.encode(tokens)
+        with full_precision(x):
+            pose = self.regress(features.float())
         return {"pose": pose, "stage1_pose": s1["pose"], "stage1_positions": s1["positions"]}
