@@ -119,6 +119,8 @@ def test_streamed_physics_matches_the_batched_replay() -> None:
     pred = replayer.replay(rec.pred_root_translation, rec.pred_local_rotations, rec.floor_height, 60.0)
     gt = replayer.replay(rec.gt_root_translation, rec.gt_local_rotations, rec.floor_height, 60.0)
     batched = physical_metrics(pred, gt, 60.0)
+    np.testing.assert_allclose(rec.penetration, np.maximum(0.0, -pred.lowest_height), atol=1e-12)
+    np.testing.assert_array_equal(rec.contacts, pred.foot_geom_height[:, [0, 2, 1, 3]] < 0.02)
     for key, value in batched.items():
         assert info["metrics"][key] == pytest.approx(value, rel=1e-9, abs=1e-12, nan_ok=True), key
     assert info["metrics"]["Penetration"] > 0 or info["metrics"]["Floating"] > 0

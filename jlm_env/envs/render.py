@@ -121,8 +121,7 @@ class BodyRenderer:
             saved = m.geom_rgba.copy()
             m.geom_rgba[self._geoms] = GHOST_RGBA
             mujoco.mjv_addGeoms(m, self._gt, v.opt, mujoco.MjvPerturb(), mujoco.mjtCatBit.mjCAT_DYNAMIC, v.user_scn)
-            if has_pred:
-                m.geom_rgba[:] = saved
+            m.geom_rgba[:] = saved if has_pred else self._rest_rgba
         v.cam.lookat[:] = self.camera.lookat
         v.sync()
         return None

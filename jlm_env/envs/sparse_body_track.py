@@ -75,6 +75,8 @@ class EpisodeRecord:
     tracker_valid: np.ndarray  # (N, 3) bool
     signal: np.ndarray  # (N, 54) float32, what the agent saw (noise included)
     offsets: np.ndarray  # (22, 3) skeleton of the clip
+    contacts: np.ndarray  # (N, 4) bool per-step foot contacts (joints 7, 8, 10, 11)
+    penetration: np.ndarray  # (N,) m per-step penetration
 
     @property
     def num_frames(self) -> int:
@@ -429,6 +431,7 @@ class SparseBodyTrackEnv(gym.Env):
             pred_positions=ep["pred_pos"][:k].copy(), gt_local_rotations=ep["gt_local"][:k].copy(),
             gt_root_translation=ep["gt_trans"][:k].copy(), gt_positions=ep["gt_pos"][:k].copy(),
             tracker_valid=ep["valid"][:k].copy(), signal=ep["signal"][:k].copy(), offsets=ep["clip"].offsets,
+            contacts=ep["contacts"][:k].copy(), penetration=ep["penetration"][:k].copy(),
         )  # fmt: skip
         return rec
 
