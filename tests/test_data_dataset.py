@@ -131,3 +131,16 @@ def test_two_imports_into_one_folder_keep_both(mixed: Path, tmp_path: Path) -> N
     (out / "index.json").write_text("{not json")
     again = import_folder(mixed, out, workers=1, progress=False, only=["bvh/09_08.bvh"])
     assert again.imported == ["bvh__09_08"] and set(DatasetIndex.load(out).clips) == {"bvh__09_08"}
+
+
+def test_missing_body_model_is_said_once_per_folder(mixed: Path, tmp_path: Path) -> None:
+    import warnings
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        report = import_folder(
+            mixed, tmp_path / "w", workers=1, progress=False, only=["amass/s1/walk_poses.npz"]
+        )
+    assert report.imported == ["amass__s1__walk_poses"]
+    said = [w for w in caught if "no body model" in str(w.message)]
+    assert len(said) == 1 and str(mixed) in str(said[0].message)

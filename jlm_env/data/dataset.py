@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import fcntl
 import json
+import warnings
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -233,7 +234,9 @@ def _convert_job(src_path: str, out_path: str, clip_id: str, options: ImportOpti
     """Worker: convert and save one file; returns its index entry (runs in a child process)."""
     path = Path(src_path)
     size, mtime = _stat(path)
-    clip = convert_file(path, options, clip_id)
+    with warnings.catch_warnings():  # import_folder says it once for the whole folder
+        warnings.filterwarnings("ignore", message=".*no body model given")
+        clip = convert_file(path, options, clip_id)
     clip.save(out_path)
     return {
         "frames": clip.num_frames,
@@ -323,6 +326,13 @@ def import_folder(
             if len(report.imported) % 25 == 0:
                 index.save_merged(updates)  # progress survives a crash
 
+    if options.body_model is None and any(Path(j[0]).suffix.lower() == ".npz" for j in jobs):
+        warnings.warn(
+            f"{src}: no body model given: AMASS files use the mean-shape "
+            f"{'male' if options.paper_mode else 'per-gender'} SMPL table skeleton (betas ignored); pass "
+            "body_model / --body-model for the true shape",
+            stacklevel=2,
+        )
     bar = tqdm(total=len(jobs), desc=f"import {src.name}", unit="file", disable=not progress or not jobs)
     if workers <= 1 or len(jobs) <= 1:
         for source, target, cid in jobs:
