@@ -196,7 +196,7 @@ def make_tracker(spec: str, weights: str | Path | None = None, device: str = "cp
                    f"(the trainer writes {default_weights_path(spec)})")  # fmt: skip
             raise FileNotFoundError(f"no weights for tracker {spec!r} at {path}: {how}")
         model, stored = model_from_checkpoint(path, device=device)
-        if _split(stored)[0] != base:
+        if _split(stored)[0] != base or (variant and _split(stored)[1] and stored != spec):
             raise ValueError(f"{path} holds weights of tracker {stored!r}, not {spec!r}")
         return tracker_for_model(model, spec if variant else stored, **kwargs)
     eps = _entry_points()

@@ -61,6 +61,9 @@ def test_shipped_weights_are_found_by_name(no_shipped_weights: Path) -> None:
     for spec in ("jlm:small", "jlm"):  # plain "jlm" falls back to the small file when jlm.pt is absent
         tracker = make_tracker(spec, bf16=False, batch_size=5)
         assert isinstance(tracker, JLMTracker) and tracker.batch_size == 5 and tracker.name == spec
+    with pytest.raises(ValueError, match="holds weights of tracker 'jlm:small', not 'jlm:paper'"):
+        save_weights(no_shipped_weights / "other.pt", model, "jlm:small")
+        make_tracker("jlm:paper", weights=str(no_shipped_weights / "other.pt"))
     s = signals(6)
     expected = JLMTracker(model.eval(), window=41).predict(s)
     assert np.allclose(make_tracker("jlm:small").predict(s), expected, atol=1e-6)
