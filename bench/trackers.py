@@ -103,6 +103,9 @@ def main() -> None:
                          "cpu_ms_per_frame_median": round(statistics.median(cpu), 3),
                          "frames": n, "window": tracker.window, "weights": weights,
                          "load_average_1min": round(os.getloadavg()[0], 2)}  # fmt: skip
+                model = getattr(tracker, "model", None)
+                if model is not None:
+                    entry["parameters"] = sum(p.numel() for p in model.parameters())
                 if dtype == "fp32":
                     fp32_poses = poses
                 elif spec != "tpose":
