@@ -186,3 +186,17 @@ def test_truncated_asf_and_missing_asf(asf_dir: Path, tmp_path: Path) -> None:
     (lonely / "07_01.amc").write_text("1\n")
     with pytest.raises(MotionImportError, match="cannot tell which ASF"):
         find_asf(lonely / "07_01.amc")
+
+
+def test_irregular_amc_matches_the_fast_path(asf_dir: Path, short_amc) -> None:
+    """Bones listed in another order in one frame (valid, but off the fast path) read the same."""
+    path, lines = short_amc
+    asf = read_asf(asf_dir / "01.asf")
+    regular = read_amc(_write(path, lines), asf)
+    frame2 = lines.index("2")
+    block = lines[frame2 + 1 : lines.index("3")]
+    shuffled = lines[: frame2 + 1] + block[::-1] + lines[lines.index("3") :]
+    irregular = read_amc(_write(path, shuffled), asf)
+    assert regular.values.keys() == irregular.values.keys()
+    for name, v in regular.values.items():
+        np.testing.assert_array_equal(v, irregular.values[name])

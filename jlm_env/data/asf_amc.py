@@ -268,11 +268,69 @@ class AmcMotion:
     angle_unit: str
 
 
+def _read_amc_regular(
+    path: Path, lines: list[str], dofs: dict[str, list[str]], angle_unit: str
+) -> AmcMotion | None:
+    """Fast path for the usual layout (every frame lists the same bones in the same order): one numpy
+    parse per bone. None when the file is not that regular or any value is bad; the line-by-line reader
+    then parses it or names the exact line at fault."""
+    i = 0
+    while i < len(lines):
+        text = lines[i].strip()
+        if text and not text.startswith(("#", ":")):
+            break
+        angle_unit = {":RADIANS": "rad", ":DEGREES": "deg"}.get(text.upper(), angle_unit)
+        i += 1
+    body = [ln.strip() for ln in lines[i:]]
+    body = [ln for ln in body if ln]
+    if not body or not body[0].isdigit():
+        return None
+    first = int(body[0])
+    try:
+        block = body.index(str(first + 1), 1)
+    except ValueError:
+        block = len(body)
+    if len(body) % block:
+        return None
+    F = len(body) // block
+    if body[0::block] != [str(first + k) for k in range(F)]:
+        return None
+    values: dict[str, np.ndarray] = {}
+    seen: set[str] = set()
+    for k in range(1, block):
+        col = body[k::block]
+        name = col[0].split(None, 1)[0]
+        if name not in dofs or name in seen:
+            return None
+        seen.add(name)
+        n = len(dofs[name])
+        if n == 0:
+            if any(c != name for c in col):
+                return None
+            continue
+        prefix = name + " "
+        if not all(c.startswith(prefix) for c in col):
+            return None
+        try:
+            arr = np.loadtxt([c[len(prefix) :] for c in col], dtype=np.float64, comments=None, ndmin=2)
+        except ValueError:
+            return None
+        if arr.shape != (F, n) or not np.isfinite(arr).all():
+            return None
+        values[name] = arr
+    if any(d and n not in values for n, d in dofs.items()):
+        return None
+    return AmcMotion(path, first + np.arange(F), values, angle_unit)
+
+
 def read_amc(path: str | Path, asf: AsfSkeleton) -> AmcMotion:
     """Parse an AMC file against its skeleton; errors name the file, line and frame."""
     path = Path(path)
     lines = read_text(path)
     dofs = {"root": asf.root_order, **{n: b.dof for n, b in asf.bones.items()}}
+    fast = _read_amc_regular(path, lines, dofs, asf.angle_unit)
+    if fast is not None:
+        return fast
     angle_unit = asf.angle_unit
     frames: list[int] = []
     rows: dict[str, list[list[float]]] = {n: [] for n, d in dofs.items() if d}
