@@ -121,7 +121,10 @@ def main() -> None:
     replay_nores = replay_rate(records, False)
     results["replay_frames_per_s_residual"] = round(replay_res, 1)
     results["replay_frames_per_s_no_residual"] = round(replay_nores, 1)
-    results["ratio_env_to_replay_residual"] = round(results["env_physics_residual"]["overall"] / replay_res, 3)
+    results["ratio_env_to_replay_residual"] = round(
+        results["env_physics_residual"]["overall"] / replay_res, 3
+    )
     results["ratio_env_to_replay_no_residual"] = round(
-        results["env_physics_no_residual"]["overall"] / replay_nores, 3)
+        results["env_physics_no_residual"]["overall"] / replay_nores, 3
+    )
     write_result("env", results)

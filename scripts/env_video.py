@@ -16,20 +16,26 @@ from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # headless default; must be set before MuJoCo is imported
 
-import imageio.v2 as imageio  # noqa: E402
-import numpy as np  # noqa: E402
-from tqdm import tqdm  # noqa: E402
+import imageio.v2 as imageio
+import numpy as np
+from tqdm import tqdm
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path("runs/env_video.mp4"))
-    parser.add_argument("--clip", default=None, help="clip id of the default data (default: the env's choice)")
+    parser.add_argument(
+        "--clip", default=None, help="clip id of the default data (default: the env's choice)"
+    )
     parser.add_argument("--data", default=None, help="data folder (default ../shared/data or $JLM_ENV_DATA)")
     parser.add_argument("--seconds", type=float, default=4.0)
     parser.add_argument("--start", type=int, default=1, help="first clip frame")
-    parser.add_argument("--perturb", type=float, default=0.3,
-                        help="scale of a smooth random perturbation added to the ground-truth action")
+    parser.add_argument(
+        "--perturb",
+        type=float,
+        default=0.3,
+        help="scale of a smooth random perturbation added to the ground-truth action",
+    )
     parser.add_argument("--width", type=int, default=640)
     parser.add_argument("--height", type=int, default=480)
     parser.add_argument("--seed", type=int, default=0)
@@ -47,7 +53,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"unknown clip {args.clip!r}; have {[c.clip_id for c in u.clips]}", file=sys.stderr)
         return 2
     frames = min(int(args.seconds * u.fps), clip.num_frames - args.start)
-    env.reset(seed=args.seed, options={"clip_id": clip.clip_id, "start_frame": args.start, "num_frames": frames})
+    env.reset(
+        seed=args.seed, options={"clip_id": clip.clip_id, "start_frame": args.start, "num_frames": frames}
+    )
     rng = np.random.default_rng(args.seed)
     direction = rng.normal(size=132)
     writer_path = args.out
@@ -63,7 +71,9 @@ def main(argv: list[str] | None = None) -> int:
             if terminated or truncated:
                 break
     env.close()
-    print(f"wrote {writer_path} ({len(errors)} frames, clip {clip.clip_id}, mean MPJPE {np.mean(errors) * 100:.1f} cm)")
+    print(
+        f"wrote {writer_path} ({len(errors)} frames, clip {clip.clip_id}, mean MPJPE {np.mean(errors) * 100:.1f} cm)"
+    )
     return 0
 
 

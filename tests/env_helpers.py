@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
+from conftest import make_synthetic_clip
 
 import jlm_env  # noqa: F401  (registers SparseBodyTrack-v0)
-from conftest import make_synthetic_clip
 from jlm_env.motion import MotionClip
 
 

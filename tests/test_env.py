@@ -32,7 +32,9 @@ def test_registration_is_idempotent() -> None:
     importlib.reload(jlm_env)
     importlib.reload(jlm_env)
     assert "SparseBodyTrack-v0" in gym.registry
-    assert gym.registry["SparseBodyTrack-v0"].entry_point == "jlm_env.envs.sparse_body_track:SparseBodyTrackEnv"
+    assert (
+        gym.registry["SparseBodyTrack-v0"].entry_point == "jlm_env.envs.sparse_body_track:SparseBodyTrackEnv"
+    )
 
 
 def test_default_data_no_arguments(shared_data) -> None:
@@ -179,7 +181,11 @@ def test_degenerate_6d_columns_do_not_crash_mujoco() -> None:
     tiny = np.full(132, 1e-30, np.float32)
     for a in (zero, parallel, tiny, np.ones(132, np.float32)):
         obs, reward, _, _, info = env.step(a)
-        assert np.isfinite(reward) and np.isfinite(info["joint_errors"]).all() and np.isfinite(info["penetration"])
+        assert (
+            np.isfinite(reward)
+            and np.isfinite(info["joint_errors"]).all()
+            and np.isfinite(info["penetration"])
+        )
     rec = env.unwrapped.episode_record()
     R = rec.pred_local_rotations
     np.testing.assert_allclose(R @ np.swapaxes(R, -1, -2), np.broadcast_to(np.eye(3), R.shape), atol=1e-9)
@@ -268,8 +274,8 @@ def test_pickle_mid_episode_continues_identically() -> None:
     clone = pickle.loads(pickle.dumps(env))
     a = np.full(132, 0.2, np.float32)
     for _ in range(5):
-        o1, r1, *_ , i1 = env.step(a)
-        o2, r2, *_ , i2 = clone.step(a)
+        o1, r1, *_, i1 = env.step(a)
+        o2, r2, *_, i2 = clone.step(a)
         np.testing.assert_array_equal(o1, o2)
         assert r1 == r2 and i1["penetration"] == i2["penetration"]
 
@@ -314,7 +320,11 @@ def test_thousands_of_random_steps_and_resets_do_not_grow_memory() -> None:
     def run(n: int, random_segments: bool) -> None:
         for i in range(n // 10):
             cid, start = starts[i % len(starts)]
-            opts = {"num_frames": 10} if random_segments else {"clip_id": cid, "start_frame": start, "num_frames": 10}
+            opts = (
+                {"num_frames": 10}
+                if random_segments
+                else {"clip_id": cid, "start_frame": start, "num_frames": 10}
+            )
             env.reset(options=opts)
             for _ in range(10):
                 _, reward, terminated, truncated, _ = env.step(env.action_space.sample())

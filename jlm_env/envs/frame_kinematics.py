@@ -33,7 +33,9 @@ def tree_levels(parents: tuple[int, ...] = PARENTS) -> list[tuple[slice | list[i
     levels = []
     for d in range(1, max(depth) + 1):
         js = [j for j in range(len(parents)) if depth[j] == d]
-        levels.append((_index(js) if len(js) > 1 else slice(js[0], js[0] + 1), _index([parents[j] for j in js])))
+        levels.append(
+            (_index(js) if len(js) > 1 else slice(js[0], js[0] + 1), _index([parents[j] for j in js]))
+        )
     return levels
 
 

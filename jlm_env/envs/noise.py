@@ -54,7 +54,7 @@ class TrackerNoise:
         return self.position_std > 0 or self.rotation_std > 0 or self.dropout_rate > 0
 
     @classmethod
-    def coerce(cls, value: "TrackerNoise | dict | None") -> "TrackerNoise":
+    def coerce(cls, value: TrackerNoise | dict | None) -> TrackerNoise:
         """Accept a TrackerNoise, a dict of its fields (handy in ``gym.make`` kwargs) or None (off)."""
         if value is None:
             return cls()

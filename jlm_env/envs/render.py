@@ -55,7 +55,9 @@ class BodyRenderer:
         self._pred = mujoco.MjData(self.model)
         self._gt = mujoco.MjData(self.model)
         m = self.model
-        body_joint = {int(mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, n)): j for j, n in enumerate(JOINT_NAMES)}
+        body_joint = {
+            int(mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, n)): j for j, n in enumerate(JOINT_NAMES)
+        }
         self._geoms = np.array([g for g in range(m.ngeom) if int(m.geom_bodyid[g]) in body_joint])
         self._geom_joint = np.array([body_joint[int(m.geom_bodyid[g])] for g in self._geoms])
         self._rest_rgba = m.geom_rgba.copy()
@@ -82,7 +84,9 @@ class BodyRenderer:
                                    "MUJOCO_GL=egl (or osmesa, after apt-get install libosmesa6)") from err  # fmt: skip
 
     def _pose(self, data: mujoco.MjData, trans: np.ndarray, local: np.ndarray, floor: float) -> None:
-        data.qpos[:] = self._replayer.qpos_from_pose(np.asarray(trans)[None], np.asarray(local)[None], floor)[0]
+        data.qpos[:] = self._replayer.qpos_from_pose(np.asarray(trans)[None], np.asarray(local)[None], floor)[
+            0
+        ]
         mujoco.mj_kinematics(self.model, data)
 
     def draw(self, offsets: np.ndarray, floor: float, gt: tuple[np.ndarray, np.ndarray],
@@ -107,9 +111,13 @@ class BodyRenderer:
         r.update_scene(self._pred, self.camera, scene_option=self._opt)
         if pred is None:  # nothing predicted yet: keep only the floor, then add the ghost
             scene.ngeom = 0
-            mujoco.mjv_addGeoms(m, self._gt, self._opt, mujoco.MjvPerturb(), mujoco.mjtCatBit.mjCAT_STATIC, scene)
+            mujoco.mjv_addGeoms(
+                m, self._gt, self._opt, mujoco.MjvPerturb(), mujoco.mjtCatBit.mjCAT_STATIC, scene
+            )
         m.geom_rgba[self._geoms] = GHOST_RGBA
-        mujoco.mjv_addGeoms(m, self._gt, self._opt, mujoco.MjvPerturb(), mujoco.mjtCatBit.mjCAT_DYNAMIC, scene)
+        mujoco.mjv_addGeoms(
+            m, self._gt, self._opt, mujoco.MjvPerturb(), mujoco.mjtCatBit.mjCAT_DYNAMIC, scene
+        )
         m.geom_rgba[:] = self._rest_rgba
         return r.render()
 
@@ -120,11 +128,12 @@ class BodyRenderer:
             m = self.model
             saved = m.geom_rgba.copy()
             m.geom_rgba[self._geoms] = GHOST_RGBA
-            mujoco.mjv_addGeoms(m, self._gt, v.opt, mujoco.MjvPerturb(), mujoco.mjtCatBit.mjCAT_DYNAMIC, v.user_scn)
+            mujoco.mjv_addGeoms(
+                m, self._gt, v.opt, mujoco.MjvPerturb(), mujoco.mjtCatBit.mjCAT_DYNAMIC, v.user_scn
+            )
             m.geom_rgba[:] = saved if has_pred else self._rest_rgba
         v.cam.lookat[:] = self.camera.lookat
         v.sync()
-        return None
 
     def close(self) -> None:
         if self._renderer is not None:

@@ -30,8 +30,9 @@ done step resets at once; the last step's info (metrics, record) is under ``info
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, Sequence
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -173,11 +174,15 @@ class SparseBodyTrackEnv(gym.Env):
         if int(window) < 1:
             raise ValueError(f"window must be >= 1 frame, got {window}")
         if terminate_mpjpe is not None and not (np.isfinite(terminate_mpjpe) and terminate_mpjpe > 0):
-            raise ValueError(f"terminate_mpjpe must be a positive number of metres or None, got {terminate_mpjpe}")
+            raise ValueError(
+                f"terminate_mpjpe must be a positive number of metres or None, got {terminate_mpjpe}"
+            )
         if segment_frames is not None and int(segment_frames) < 1:
             raise ValueError(f"segment_frames must be >= 1 or None, got {segment_frames}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
+            raise ValueError(
+                f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}"
+            )
         if render_quality not in ("fast", "full"):
             raise ValueError(f"render_quality must be 'fast' or 'full', got {render_quality!r}")
         if int(width) < 1 or int(height) < 1:
@@ -245,7 +250,9 @@ class SparseBodyTrackEnv(gym.Env):
     def _make_observation_space(self) -> spaces.Space:
         low, high = signal_bounds()
         if self.observation_layout == "window":
-            return spaces.Box(np.tile(low, (self.window, 1)), np.tile(high, (self.window, 1)), dtype=np.float32)
+            return spaces.Box(
+                np.tile(low, (self.window, 1)), np.tile(high, (self.window, 1)), dtype=np.float32
+            )
         if self.observation_layout == "frame":
             return spaces.Box(low, high, dtype=np.float32)
         part = spaces.Dict({
@@ -279,7 +286,9 @@ class SparseBodyTrackEnv(gym.Env):
         if num is not None:
             num = int(num)
             if not 1 <= num <= T - 1:
-                raise ValueError(f"num_frames must be in 1..{T - 1} for clip {self.clips[index].clip_id!r}, got {num}")
+                raise ValueError(
+                    f"num_frames must be in 1..{T - 1} for clip {self.clips[index].clip_id!r}, got {num}"
+                )
         if "start_frame" in options:
             start = int(options["start_frame"])
         elif num is not None:
@@ -389,7 +398,11 @@ class SparseBodyTrackEnv(gym.Env):
             return self._phys.step(k, trans, local)
         feet = pos[list(CONTACT_JOINTS)]
         height = feet[:, 2] - ep["floor"]
-        slow = True if k == 0 else np.linalg.norm(feet - ep["pred_pos"][k - 1, list(CONTACT_JOINTS)], axis=-1) < CONTACT_SPEED
+        slow = (
+            True
+            if k == 0
+            else np.linalg.norm(feet - ep["pred_pos"][k - 1, list(CONTACT_JOINTS)], axis=-1) < CONTACT_SPEED
+        )
         return (height < CONTACT_HEIGHTS) & slow, float(max(0.0, -pos[:, 2].min() + ep["floor"]))
 
     # ------------------------------------------------------------------------------ observations
@@ -505,7 +518,9 @@ class SparseBodyTrackEnv(gym.Env):
         if last >= 0:
             pred = (ep["pred_trans"][last], ep["pred_local"][last],
                     np.linalg.norm(ep["pred_pos"][last] - ep["gt_pos"][last], axis=-1))  # fmt: skip
-        return self._renderer.draw(ep["clip"].offsets, ep["floor"], (ep["gt_trans"][gt], ep["gt_local"][gt]), pred)
+        return self._renderer.draw(
+            ep["clip"].offsets, ep["floor"], (ep["gt_trans"][gt], ep["gt_local"][gt]), pred
+        )
 
     def close(self) -> None:
         if self._renderer is not None:

@@ -79,7 +79,9 @@ class StepPhysics:
         self._foot_xy = np.zeros((num_frames, 4, 2))
         self._n = 0
 
-    def step(self, k: int, root_translation: np.ndarray, local_rotations: np.ndarray) -> tuple[np.ndarray, float]:
+    def step(
+        self, k: int, root_translation: np.ndarray, local_rotations: np.ndarray
+    ) -> tuple[np.ndarray, float]:
         """Frame k of the episode: returns (contacts (4,) bool in joint order 7, 8, 10, 11, penetration m)."""
         r = self.replayer
         d = r.data
