@@ -144,3 +144,15 @@ def test_missing_body_model_is_said_once_per_folder(mixed: Path, tmp_path: Path)
     assert report.imported == ["amass__s1__walk_poses"]
     said = [w for w in caught if "no body model" in str(w.message)]
     assert len(said) == 1 and str(mixed) in str(said[0].message)
+
+
+def test_output_inside_source_is_not_reimported(mixed: Path) -> None:
+    only_bvh = mixed / "bvh"
+    first = import_folder(only_bvh, only_bvh / "converted", workers=1, progress=False)
+    second = import_folder(only_bvh, only_bvh / "converted", workers=1, progress=False)
+    assert (
+        len(first.imported) == 2
+        and second.imported == []
+        and sorted(second.skipped) == sorted(first.imported)
+    )
+    assert list(second.failed) == [str(only_bvh / "broken.bvh")]

@@ -277,6 +277,8 @@ def import_folder(
     src, out = Path(src), Path(out)
     options = options or ImportOptions(fps=fps, resample=resample, **option_fields)
     rels = [Path(p) for p in only] if only is not None else find_motion_files(src)
+    if only is None and out.resolve().is_relative_to(src.resolve()):  # never re-import our own output
+        rels = [r for r in rels if not (src / r).resolve().is_relative_to(out.resolve())]
     if not src.is_dir():
         raise FileNotFoundError(f"{src}: no such folder. {DATA_HELP}")
     out.mkdir(parents=True, exist_ok=True)
