@@ -194,11 +194,15 @@ def test_degenerate_6d_columns_do_not_crash_mujoco() -> None:
 
 def test_segments_options_and_their_errors() -> None:
     env = make_env(physics=False)
-    obs, info = env.reset(seed=0, options={"clip_id": "synthetic1", "start_frame": 10, "num_frames": 7})
     _, rewards, info = rollout(env, gt_policy, seed=None,
                                options={"clip_id": "synthetic1", "start_frame": 10, "num_frames": 7})  # fmt: skip
     assert len(rewards) == 7 and info["frame"] == 16 and info["record"].start_frame == 10
-    obs, info = env.reset(options={"num_frames": 12})  # random start
+    starts = set()
+    for seed in range(6):  # random clip and start, reported in the reset info
+        _, info = env.reset(seed=seed, options={"num_frames": 12})
+        assert 1 <= info["start_frame"] <= 89 - 12 + 1 and info["num_frames"] == 12
+        starts.add((info["clip_id"], info["start_frame"]))
+    assert len(starts) > 1
     assert env.unwrapped.episode_record().gt_positions.shape[0] == 0
     with pytest.raises(ValueError, match="unknown clip_id"):
         env.reset(options={"clip_id": "nope"})

@@ -13,6 +13,7 @@ signal of that frame (which uses frame ``start_frame + k - 1`` for its velocitie
 
 Reward (default ``"mpjpe"``): minus the frame's MPJPE in metres. ``"exp_mpjpe"``: exp(-10 MPJPE).
 
+Reset ``info``: ``clip_id``, ``start_frame``, ``num_frames``, ``valid_frames``, ``tracker_valid``.
 Per-step ``info``: ``clip_id``, ``frame`` (clip frame just predicted), ``mpjpe`` (m), ``joint_errors``
 (22,) m, ``contacts`` (4,) bool for joints (7, 8, 10, 11), ``penetration`` (m, >= 0), ``valid_frames``
 (rows of the next window observation that hold signal; the rest are zero padding at the front) and
@@ -336,7 +337,7 @@ class SparseBodyTrackEnv(gym.Env):
             self._phys.begin(n, self._episode["floor"])
         if self.render_mode == "human":
             self.render()
-        return self._observation(0), self._base_info(0)
+        return self._observation(0), {**self._base_info(0), "start_frame": start, "num_frames": n}
 
     # ------------------------------------------------------------------------------------- step
     def _check_action(self, action: Any) -> np.ndarray:
