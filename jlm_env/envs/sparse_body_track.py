@@ -19,7 +19,8 @@ Per-step ``info``: ``clip_id``, ``frame`` (clip frame just predicted), ``mpjpe``
 (rows of the next window observation that hold signal; the rest are zero padding at the front) and
 ``tracker_valid`` (3,) of the next observation's frame. ``contacts``/``penetration`` come from MuJoCo when
 ``physics=True``, else from the joint heights. At the episode's last step ``info`` adds ``metrics`` (the
-evaluation harness's functions on the whole episode, in their units: :data:`jlm_env.metrics.kinematic.UNITS`),
+evaluation harness's functions on the whole episode, in their units: :data:`jlm_env.metrics.kinematic.UNITS`
+and, with physics, :data:`jlm_env.metrics.physical.UNITS`),
 ``ground_truth_metrics`` (the same functions on the ground truth itself: its jitter, ground, skate) and
 ``record`` (an :class:`EpisodeRecord` with every predicted and ground-truth array).
 
