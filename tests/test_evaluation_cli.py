@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import imageio.v2 as imageio
 import pytest
 
 from jlm_env.cli import build_parser, main
@@ -62,3 +63,24 @@ def test_evaluate_command_end_to_end(shared_data, tmp_path, capsys):
     # Resuming with another mode in the same folder is refused rather than mixing numbers.
     with pytest.raises(RunConfigMismatch):
         main(argv[:-1] + ["--quiet", "--mode", "streaming"])
+
+
+def test_streaming_and_batched_runs_agree_on_cmu(shared_data, tmp_path):
+    docs = {}
+    for mode in ("batched", "streaming"):
+        req = ecli.EvaluationRequest(trackers=["tpose"], out=tmp_path / mode, mode=mode, clips=["09_10"],
+                                     max_frames=60, videos=0, progress=False)
+        docs[mode] = ecli.run_evaluation(req).doc
+    b, s = docs["batched"]["trackers"]["tpose"], docs["streaming"]["trackers"]["tpose"]
+    assert set(b) == set(s) and "Penetration" in b
+    for key in b:
+        assert s[key] == pytest.approx(b[key], rel=1e-5, abs=1e-6), key
+
+
+def test_render_command(shared_data, tmp_path, capsys):
+    out = tmp_path / "r.mp4"
+    assert main(["render", "09_10", "--tracker", "tpose", "--max-frames", "40", "--out", str(out), "--gif",
+                 "--quiet"]) == 0
+    frames = imageio.mimread(out, format="FFMPEG")
+    assert len(frames) == 13 and frames[0].shape == (320, 640, 3)  # 39 frames at 60 fps -> 20 fps
+    assert out.with_suffix(".gif").stat().st_size > 0 and str(out) in capsys.readouterr().out
