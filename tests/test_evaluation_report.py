@@ -109,6 +109,9 @@ def test_report_page(tmp_path, small_run):
             _decode(base64.b64decode(s.split(",", 1)[1]))
         else:
             assert s == "videos/a.gif"
+    assert "Runtime" not in page  # no timings in this doc
+    timed = dict(doc, frames=178, timings_s={"lag": {"inference": 2.0, "physics": 1.0}})
+    assert "89.0" in build_report(timed, evs, vids)  # 178 frames / 2 s
     assert 'id=\'clip-synthetic5\'' in page and f"{doc['trackers']['lag']['MPJPE']:.2f}" in page
     path = write_report(tmp_path, doc, evs, vids)
     assert path.read_text() == page

@@ -84,6 +84,23 @@ def metrics_table(doc: Mapping[str, Any]) -> str:
     return f'<table class="metrics"><tr><th>tracker</th>{head}</tr>{"".join(rows)}</table>'
 
 
+def runtime_table(doc: Mapping[str, Any]) -> str:
+    """Seconds spent per tracker (inference, physics replay) and inference frames per second."""
+    timings, frames = doc.get("timings_s", {}), doc.get("frames", 0)
+    if not timings:
+        return ""
+    rows = []
+    for name, t in timings.items():
+        inf, phys = t.get("inference", 0.0), t.get("physics", 0.0)
+        fps = f"{frames / inf:.1f}" if name != GROUND_TRUTH and inf > 0 else "-"
+        label = "ground truth" if name == GROUND_TRUTH else name
+        rows.append(f"<tr><td>{html.escape(label)}</td><td>{inf:.1f}</td><td>{phys:.1f}</td><td>{fps}</td></tr>")
+    return ("<table><tr><th>tracker</th><th>inference (s)</th><th>physics replay (s)</th>"
+            f"<th>inference (frames/s)</th></tr>{''.join(rows)}</table>"
+            f"<p class='note'>{frames} scored frames; times of this run (a resumed run counts the clips it "
+            "read back with their original times).</p>")  # fmt: skip
+
+
 def _per_clip_table(evaluations: Mapping[str, list[ClipEvaluation]], metric: str = "MPJPE") -> str:
     names = [n for n in evaluations if n != GROUND_TRUTH]
     clip_ids = [ev.clip_id for ev in evaluations[names[0]]] if names else []
@@ -144,6 +161,8 @@ def build_report(doc: Mapping[str, Any], evaluations: Mapping[str, list[ClipEval
                   _img(plots.per_joint_error_png(per_joint, "Per-joint position error, mean over clips"),
                        "per-joint error")]  # fmt: skip
     parts += ["<h2>Worst clips</h2>", _video_html(videos)]
+    if doc.get("timings_s"):
+        parts += ["<h2>Runtime</h2>", runtime_table(doc)]
     if names:
         parts += ["<h2>MPJPE per clip (cm)</h2>", _per_clip_table(evaluations)]
         parts.append("<h2>Clips</h2>")
