@@ -65,7 +65,7 @@ class AvatarJLMConfig:
 
 CONFIGS: dict[str, AvatarJLMConfig] = {
     "paper": AvatarJLMConfig(),
-    "small": AvatarJLMConfig(static_dim=256, regressor_dim=256, token_dim=48, nhead=4, ff_dim=96,
+    "small": AvatarJLMConfig(static_dim=256, regressor_dim=256, token_dim=48, nhead=2, ff_dim=96,
                              num_blocks=2, head_dim=256, body="neutral", rot6d="gram_schmidt",
                              temporal_after_first_spatial=True),  # fmt: skip
 }
