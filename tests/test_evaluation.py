@@ -82,7 +82,11 @@ def test_evaluate_clips_ground_truth_row_and_resume(tmp_path):
     assert (run.root / "clips" / "_ground_truth" / "synthetic1.json").exists()
     assert run.clip_path("ground_truth", "x") != run.clip_path(GROUND_TRUTH, "x")
     assert run.clip_path("mod.sub:Cls", "x").parent.name == "mod.sub_Cls"
+    # Another fingerprint under the same name (other weights) is redone, not reused.
+    harness.evaluate_clips(run, {"lag": tracker}, clips, progress=False, fingerprints={"lag": "lag@other"})
+    assert tracker.calls == 5
     saved = json.loads(run.clip_path("lag", "synthetic1").read_text())
+    assert saved["fingerprint"] == "lag@other"
     assert saved["num_frames"] == 59 and len(saved["per_frame_error"]) == 59
     assert harness.ClipEvaluation.from_json(saved).contact_array("gt").shape == (59, 4)
 

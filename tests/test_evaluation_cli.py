@@ -39,6 +39,15 @@ def test_missing_weights_fail_unless_skipped(tmp_path, capsys):
     assert list(trackers) == ["tpose"] and "avatarposer" in skipped
 
 
+def test_tracker_fingerprint_follows_the_weight_file(tmp_path):
+    w = tmp_path / "w.pt"
+    w.write_bytes(b"one")
+    first = ecli.tracker_fingerprint("avatarposer", str(w))
+    w.write_bytes(b"two")
+    assert first.startswith("avatarposer@sha256:") and ecli.tracker_fingerprint("avatarposer", str(w)) != first
+    assert ecli.tracker_fingerprint("tpose", None) == "tpose"
+
+
 def test_select_clips(synthetic_clip):
     other = synthetic_clip.with_(clip_id="b")
     assert [len(c) for c in ecli.select_clips([synthetic_clip, other], ["b"], 30)] == [30]

@@ -75,6 +75,23 @@ def select_clips(clips: Sequence[MotionClip], ids: Sequence[str] | None, max_fra
     return chosen
 
 
+def tracker_fingerprint(spec: str, weights: str | None) -> str:
+    """``spec`` plus the SHA-256 of its weight file (given, or the shipped one of a built-in learned
+    tracker), so results of other weights under the same name are not reused."""
+    import hashlib
+
+    from policies.registry import default_weights_path, is_builtin
+
+    path = Path(weights) if weights else (default_weights_path(spec) if is_builtin(spec) else None)
+    if path is None or not path.is_file():
+        return spec
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return f"{spec}@sha256:{h.hexdigest()[:16]}"
+
+
 def build_trackers(specs: Sequence[str], weights: dict[str, str], device: str,
                    skip_missing: bool) -> tuple[dict[str, Any], dict[str, str]]:  # fmt: skip
     """spec -> tracker, and spec -> reason for the ones skipped (missing weights, only if ``skip_missing``)."""
@@ -146,8 +163,10 @@ def run_evaluation(req: EvaluationRequest) -> EvaluationOutcome:
     clips = select_clips(load_split(req.protocol, req.split, data_dir=req.data_dir, progress=req.progress),
                          req.clips, req.max_frames)  # fmt: skip
     physics = harness.PhysicsJudge() if req.physics else None
+    prints = {name: tracker_fingerprint(name, req.weights.get(name)) for name in trackers}
     evaluations = harness.evaluate_clips(run, trackers, clips, mode=req.mode, physics=physics,
-                                         joint_sets=req.joint_sets, progress=req.progress)  # fmt: skip
+                                         joint_sets=req.joint_sets, progress=req.progress,
+                                         fingerprints=prints)  # fmt: skip
     notes = [f"Tracker {name} was skipped: {why}" for name, why in skipped.items()]
     if not req.physics:
         notes.append("Physics replay was off (--no-physics): no physical metrics.")

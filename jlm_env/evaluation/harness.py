@@ -192,15 +192,18 @@ class PhysicsJudge:
 
 def evaluate_clips(run: RunFolder, trackers: Mapping[str, Tracker], clips: Sequence[MotionClip],
                    mode: str = "batched", physics: PhysicsJudge | None = None, joint_sets: str = "jlm",
-                   progress: bool = True) -> dict[str, list[ClipEvaluation]]:  # fmt: skip
+                   progress: bool = True, fingerprints: Mapping[str, str] | None = None,
+                   ) -> dict[str, list[ClipEvaluation]]:  # fmt: skip
     """Every tracker (and the ground truth, as GROUND_TRUTH) on every clip. A (tracker, clip) pair whose
-    result file exists is read back, not redone; each new result is saved as soon as it is scored, so an
-    interrupted run resumes where it stopped."""
+    result file exists, with the same fingerprint (``fingerprints[name]``, default the name), is read back,
+    not redone; each new result is saved as soon as it is scored, so an interrupted run resumes where it
+    stopped."""
     names = [GROUND_TRUTH, *trackers]
+    prints = {n: (fingerprints or {}).get(n, n) for n in names}
     out: dict[str, list[ClipEvaluation]] = {n: [] for n in names}
     bar = tqdm(total=len(clips) * len(names), desc=f"evaluate ({mode})", unit="run", disable=not progress)
     for clip in clips:
-        done = {n: run.load_clip(n, clip.clip_id) for n in names}
+        done = {n: run.load_clip(n, clip.clip_id, prints[n]) for n in names}
         gt_motion = ground_truth_motion(clip)
         gt_replay = None
         gt_physics_s = 0.0
@@ -225,6 +228,7 @@ def evaluate_clips(run: RunFolder, trackers: Mapping[str, Tracker], clips: Seque
                     if name != GROUND_TRUTH:
                         timings["physics"] = time.perf_counter() - t0
                 ev = score(name, clip, motion, phys, joint_sets, timings)
+                ev.fingerprint = prints[name]
                 run.save_clip(ev)
             out[name].append(ev)
             bar.update(1)

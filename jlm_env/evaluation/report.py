@@ -35,7 +35,7 @@ tr.gt td { color: #555; font-style: italic; background: #fafafa; }
 td.best { font-weight: bold; background: #e6f4e6; }
 img { max-width: 100%; }
 .videos { display: flex; flex-wrap: wrap; gap: 16px; }
-.videos figure { margin: 0; }
+.videos figure { margin: 0; width: 600px; }
 .meta, .note { color: #555; font-size: 13px; }
 footer { margin-top: 40px; font-size: 12px; color: #555; border-top: 1px solid #ccc; padding-top: 8px; }
 """
@@ -125,7 +125,7 @@ def _video_html(videos: Sequence[ClipVideo]) -> str:
         return '<p class="note">No videos (run with --videos K to render the K worst clips).</p>'
     items = []
     for v in videos:
-        media = f'<img alt="{html.escape(v.clip_id)} animation" src="{html.escape(v.gif)}" width="640">' if v.gif else ""
+        media = f'<img alt="{html.escape(v.clip_id)} animation" src="{html.escape(v.gif)}" width="600">' if v.gif else ""
         link = f' <a href="{html.escape(v.mp4)}">MP4</a>' if v.mp4 else ""
         items.append(f"<figure>{media}<figcaption>{html.escape(v.clip_id)}: {html.escape(v.tracker)}, "
                      f"MPJPE {v.mpjpe:.2f} cm{link}. Left ground truth; right the prediction coloured by joint "

@@ -65,11 +65,12 @@ class ClipEvaluation:
     contacts_gt: list[str]  # 4 strings of N '0'/'1', joints CONTACT_JOINTS
     contacts_pred: list[str]
     timings: dict[str, float] = field(default_factory=dict)  # seconds: inference, physics
+    fingerprint: str = ""  # what produced it (e.g. the weights' hash): a different one means redo
 
     def to_json(self) -> dict[str, Any]:
         return {
             "tracker": self.tracker, "clip_id": self.clip_id, "num_frames": self.num_frames,
-            "metrics": self.metrics, "timings": self.timings,
+            "metrics": self.metrics, "timings": self.timings, "fingerprint": self.fingerprint,
             "per_joint_error": [round(float(v), 5) for v in self.per_joint_error],
             "per_frame_error": [round(float(v), 4) for v in self.per_frame_error],
             "contacts_gt": self.contacts_gt, "contacts_pred": self.contacts_pred,
@@ -84,6 +85,7 @@ class ClipEvaluation:
             per_frame_error=[float(v) for v in d["per_frame_error"]],
             contacts_gt=list(d["contacts_gt"]), contacts_pred=list(d["contacts_pred"]),
             timings={k: float(v) for k, v in d.get("timings", {}).items()},
+            fingerprint=str(d.get("fingerprint", "")),
         )  # fmt: skip
 
     def contact_array(self, which: str = "pred") -> np.ndarray:
@@ -106,13 +108,15 @@ class RunFolder:
     def clip_path(self, tracker: str, clip_id: str) -> Path:
         return self.root / "clips" / safe_name(tracker) / f"{clip_id}.json"
 
-    def load_clip(self, tracker: str, clip_id: str) -> ClipEvaluation | None:
-        """A finished clip's result, or None (missing or unreadable: it will be redone)."""
+    def load_clip(self, tracker: str, clip_id: str, fingerprint: str | None = None) -> ClipEvaluation | None:
+        """A finished clip's result, or None (missing, unreadable, or made by another ``fingerprint``, e.g.
+        other weights under the same tracker name: it will be redone)."""
         path = self.clip_path(tracker, clip_id)
         try:
-            return ClipEvaluation.from_json(json.loads(path.read_text()))
+            ev = ClipEvaluation.from_json(json.loads(path.read_text()))
         except (OSError, ValueError, KeyError, TypeError):
             return None
+        return ev if fingerprint is None or ev.fingerprint == fingerprint else None
 
     def save_clip(self, ev: ClipEvaluation) -> Path:
         return atomic_write_json(self.clip_path(ev.tracker, ev.clip_id), ev.to_json())
