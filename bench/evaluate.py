@@ -1,7 +1,8 @@
 """The whole cmu-sample test evaluation of every built-in tracker (those with weights), in both modes:
 wall seconds and frames per second per tracker, physics replay included.
 
-``python -m bench evaluate``; ``python -m bench.evaluate --max-frames 300`` for a quick run.
+``python -m bench evaluate``; ``python -m bench.evaluate --max-frames 300`` for a quick run (``--tracker``
+and ``--weights NAME=PATH`` pick other trackers or weight files; ``--modes batched`` one mode).
 """
 
 from __future__ import annotations
@@ -10,19 +11,21 @@ import argparse
 import tempfile
 import time
 from pathlib import Path
+from typing import Sequence
 
 from bench.common import write_result
 from jlm_env.evaluation.cli import BUILTIN_TRACKERS, EvaluationRequest, run_evaluation
 from jlm_env.evaluation.results import GROUND_TRUTH
 
 
-def measure(mode: str, max_frames: int | None = None) -> dict[str, object]:
+def measure(mode: str, max_frames: int | None = None, trackers: Sequence[str] = BUILTIN_TRACKERS,
+            weights: dict[str, str] | None = None) -> dict[str, object]:  # fmt: skip
     """One fresh evaluation run (no videos) in ``mode``; per-tracker inference/physics seconds."""
     with tempfile.TemporaryDirectory(prefix=f"bench-evaluate-{mode}-") as tmp:
         t0 = time.perf_counter()
-        out = run_evaluation(EvaluationRequest(trackers=BUILTIN_TRACKERS, out=Path(tmp) / "run", mode=mode,
+        out = run_evaluation(EvaluationRequest(trackers=trackers, out=Path(tmp) / "run", mode=mode,
                                                max_frames=max_frames, videos=0, skip_missing_weights=True,
-                                               progress=True))  # fmt: skip
+                                               weights=dict(weights or {}), progress=True))  # fmt: skip
         wall = time.perf_counter() - t0
     frames = int(out.doc["frames"])
     per_tracker = {}
@@ -38,14 +41,24 @@ def measure(mode: str, max_frames: int | None = None) -> dict[str, object]:
             "skipped": sorted(out.skipped), "trackers": per_tracker}  # fmt: skip
 
 
-def main(max_frames: int | None = None) -> None:
-    results = {mode: measure(mode, max_frames) for mode in ("batched", "streaming")}
-    b, s = results["batched"]["trackers"], results["streaming"]["trackers"]
-    results["modes_agree_MPJPE"] = all(abs(b[n]["MPJPE_cm"] - s[n]["MPJPE_cm"]) < 1e-3 for n in b)
+def main(max_frames: int | None = None, trackers: Sequence[str] = BUILTIN_TRACKERS,
+         weights: dict[str, str] | None = None, modes: Sequence[str] = ("batched", "streaming")) -> None:  # fmt: skip
+    results: dict[str, object] = {mode: measure(mode, max_frames, trackers, weights) for mode in modes}
+    if set(modes) == {"batched", "streaming"}:
+        b, s = results["batched"]["trackers"], results["streaming"]["trackers"]  # type: ignore[index]
+        results["modes_agree_MPJPE"] = all(abs(b[n]["MPJPE_cm"] - s[n]["MPJPE_cm"]) < 1e-3 for n in b)
+    if weights:
+        results["weights"] = dict(weights)
     write_result("evaluate" if max_frames is None else f"evaluate-max{max_frames}", results)
 
 
 if __name__ == "__main__":
+    from jlm_env.evaluation.cli import _weights
+
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--max-frames", type=int, default=None)
-    main(ap.parse_args().max_frames)
+    ap.add_argument("--tracker", action="append", default=None)
+    ap.add_argument("--weights", action="append", default=[], metavar="NAME=PATH")
+    ap.add_argument("--modes", nargs="+", choices=("batched", "streaming"), default=["batched", "streaming"])
+    a = ap.parse_args()
+    main(a.max_frames, a.tracker or BUILTIN_TRACKERS, _weights(a.weights), a.modes)
