@@ -27,8 +27,8 @@ _CSS = """
 body { font-family: system-ui, sans-serif; margin: 24px; color: #222; max-width: 1300px; }
 h1 { font-size: 22px; } h2 { font-size: 18px; margin-top: 32px; border-bottom: 1px solid #ccc; }
 h3 { font-size: 15px; margin-bottom: 4px; }
-table { border-collapse: collapse; font-size: 13px; margin: 8px 0; }
-th, td { border: 1px solid #ccc; padding: 4px 8px; text-align: right; }
+table { border-collapse: collapse; font-size: 12px; margin: 8px 0; }
+th, td { border: 1px solid #ccc; padding: 3px 5px; text-align: right; }
 th:first-child, td:first-child { text-align: left; }
 th { background: #f0f0f0; }
 tr.gt td { color: #555; font-style: italic; background: #fafafa; }
