@@ -22,7 +22,8 @@ def _both_modes(tmp_path, tracker, clip):
     return out["batched"], out["streaming"]
 
 
-@pytest.mark.parametrize("name", ["lag", "tpose", "avatarposer-untrained"])
+@pytest.mark.parametrize("name", ["lag", "tpose", "avatarposer-untrained", "jlm-untrained",
+                                  pytest.param("agrol-mlp-untrained", marks=pytest.mark.slow)])
 def test_streaming_equals_batched(tmp_path, name):
     clip = make_synthetic_clip(48, seed=3)
     if name == "lag":
@@ -30,8 +31,9 @@ def test_streaming_equals_batched(tmp_path, name):
     elif name == "tpose":
         tracker = make_tracker("tpose")
     else:
+        spec = name.removesuffix("-untrained")
         torch.manual_seed(0)
-        tracker = tracker_for_model(build_model("avatarposer").eval(), "avatarposer")
+        tracker = tracker_for_model(build_model(spec).eval(), spec)
     batched, streamed = _both_modes(tmp_path, tracker, clip)
     assert batched.num_frames == streamed.num_frames == 47
     for key, value in batched.metrics.items():
