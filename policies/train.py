@@ -464,6 +464,26 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
             p.add_argument(flag, type=type(default), default=default, help=helps.get(f.name, f"default {default}"))
     p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt if it exists")
     p.add_argument("--export", default="", help="also copy the best weights to this path (policies/weights/x.pt)")
+    p.add_argument("--export-dtype", default="float16", help="dtype of the exported tensors (float16 | float32)")
+
+
+def export_weights(src: str | Path, dst: str | Path, dtype: str = "float16") -> Path:
+    """Copy a weight file, its floating-point tensors stored as ``dtype`` (float16 halves the size of the
+    shipped files; models load them into float32 parameters). Written atomically."""
+    if dtype not in ("float16", "bfloat16", "float32"):
+        raise ValueError(f"export dtype must be float16, bfloat16 or float32, got {dtype!r}")
+    ck = torch.load(src, map_location="cpu", weights_only=True)
+    if "state_dict" not in ck:
+        raise ValueError(f"{src}: not a weight file of policies.base.save_weights")
+    to = getattr(torch, dtype)
+    ck["state_dict"] = {k: v.to(to) if v.is_floating_point() else v for k, v in ck["state_dict"].items()}
+    ck["stored_dtype"] = dtype
+    return atomic_write(dst, lambda f: torch.save(ck, f))
+
+
+def run_export_cli(args: argparse.Namespace) -> int:
+    print(export_weights(args.src, args.dst, args.dtype))
+    return 0
 
 
 def run_cli(args: argparse.Namespace) -> int:
@@ -475,10 +495,7 @@ def run_cli(args: argparse.Namespace) -> int:
         return 2
     summary = train(cfg, resume=args.resume)
     if args.export and summary.get("steps") and int(os.environ.get("RANK", "0")) == 0:
-        src = Path(cfg.out) / "best.pt"
-        data = src.read_bytes()
-        atomic_write(args.export, lambda f: f.write(data))
-        print(f"exported {src} -> {args.export}")
+        print(f"exported {export_weights(Path(cfg.out) / 'best.pt', args.export, args.export_dtype)}")
     if int(os.environ.get("RANK", "0")) == 0:
         print({k: v for k, v in summary.items()})
     return 0
@@ -542,6 +559,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                               description=__doc__.split("\n\n")[0])  # fmt: skip
     _add_arguments(p)
     p.set_defaults(func=run_cli)
+    e = subparsers.add_parser("train-export", help="copy a run's weight file for shipping (float16 tensors)")
+    e.add_argument("src", help="RUN/best.pt or RUN/last.pt")
+    e.add_argument("dst", help="destination, e.g. policies/weights/jlm.pt")
+    e.add_argument("--dtype", default="float16", help="float16 | bfloat16 | float32")
+    e.set_defaults(func=run_export_cli)
     c = subparsers.add_parser("train-curves", help="plot train loss and validation MPJPE of training runs")
     c.add_argument("runs", nargs="+", help="LABEL=RUN_FOLDER (a folder written by jlm-env train)")
     c.add_argument("--out", default="docs/training_curves.png", help="PNG to write")

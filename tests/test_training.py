@@ -129,3 +129,18 @@ def test_jlm_trains_with_masked_tokens_and_bf16(tmp_path: Path) -> None:
     assert np.isfinite(summary["last_val"]["MPJPE"])
     ck = torch.load(tmp_path / "j" / "last.pt", weights_only=True)
     assert ck["tracker"] == "jlm:small" and ck["train_config"]["masked_training"] is True
+
+
+def test_half_precision_export_loads_and_predicts_almost_the_same(tmp_path: Path) -> None:
+    from policies.train import export_weights
+
+    clips = _clips()
+    train(_cfg(tmp_path / "h", steps=2), clips, clips[:1], progress=False)
+    dst = export_weights(tmp_path / "h" / "best.pt", tmp_path / "half.pt")
+    assert dst.stat().st_size < 0.6 * (tmp_path / "h" / "best.pt").stat().st_size
+    sig = np.random.default_rng(1).normal(size=(12, 54)).astype(np.float32) * 0.3
+    full = make_tracker("avatarposer", weights=tmp_path / "h" / "best.pt").predict(sig)
+    half = make_tracker("avatarposer", weights=dst).predict(sig)
+    assert np.abs(full - half).max() < 2e-2 and not np.array_equal(full, half)
+    with pytest.raises(ValueError):
+        export_weights(tmp_path / "h" / "best.pt", tmp_path / "x.pt", dtype="int8")
