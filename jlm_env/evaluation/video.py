@@ -37,14 +37,15 @@ def comparison_frames(gt: np.ndarray, pred: np.ndarray, floor: float, fps: float
     err = np.linalg.norm(pred - gt, axis=-1) * CM  # (N, 22)
     window = worst_window(err.mean(axis=1), int(round(max_seconds * fps)))
     stride = max(1, int(round(fps / out_fps)))
-    # Camera target: the ground-truth pelvis, smoothed so the view does not shake, at a fixed height.
+    # Camera target: the ground-truth pelvis, smoothed over half a second so the view does not shake
+    # (its height too: a climbing body stays in view), never below standing pelvis height.
     pelvis = gt[:, 0].copy()
     k = max(1, int(fps // 2))
     kernel = np.ones(k) / k
-    for axis in (0, 1):
+    for axis in range(3):
         padded = np.pad(pelvis[:, axis], (k // 2, k - 1 - k // 2), mode="edge")
         pelvis[:, axis] = np.convolve(padded, kernel, mode="valid")
-    pelvis[:, 2] = 0.9
+    pelvis[:, 2] = np.maximum(pelvis[:, 2], 0.9)
     with SkeletonRenderer(width=size, height=size) as r:
         for t in range(window.start, window.stop, stride):
             left = r.panel([(gt[t], GT_COLOR)], pelvis[t], label=f"ground truth {title}")
