@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
+
+# Headless by default: without it dm_control's import probes GLFW and warns that there is no display.
+os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np
 import pytest
