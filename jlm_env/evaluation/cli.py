@@ -37,6 +37,9 @@ class EvaluationRequest:
     videos: int = 3
     skip_missing_weights: bool = False  # demo: warn and go on without a learned tracker that has no weights
     data_dir: str | None = None
+    splits_dir: str | None = None  # AMASS protocols: folder of the split lists
+    body_model: str | None = None  # AMASS: folder of SMPL-H/SMPL-X body-model .npz files
+    paper_mode: bool = True  # AMASS: male model, zero betas (the references); False: true gender and shape
     device: str = "cpu"
     progress: bool = True
 
@@ -160,8 +163,9 @@ def run_evaluation(req: EvaluationRequest) -> EvaluationOutcome:
     trackers, skipped = build_trackers(req.trackers, req.weights, req.device, req.skip_missing_weights)
     if not trackers:
         raise ValueError(f"no tracker to evaluate ({'; '.join(skipped.values())})")
-    clips = select_clips(load_split(req.protocol, req.split, data_dir=req.data_dir, progress=req.progress),
-                         req.clips, req.max_frames)  # fmt: skip
+    clips = load_split(req.protocol, req.split, data_dir=req.data_dir, progress=req.progress,
+                       splits_dir=req.splits_dir, body_model=req.body_model, paper_mode=req.paper_mode)  # fmt: skip
+    clips = select_clips(clips, req.clips, req.max_frames)
     physics = harness.PhysicsJudge() if req.physics else None
     prints = {name: tracker_fingerprint(name, req.weights.get(name)) for name in trackers}
     evaluations = harness.evaluate_clips(run, trackers, clips, mode=req.mode, physics=physics,
@@ -211,7 +215,8 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         trackers=args.tracker, out=Path(args.out or f"results/{args.protocol}-{args.split}-{args.mode}"),
         protocol=args.protocol, split=args.split, mode=args.mode, weights=_weights(args.weights),
         clips=args.clips, max_frames=args.max_frames, physics=not args.no_physics, joint_sets=args.joint_sets,
-        videos=args.videos, data_dir=args.data_dir, device=args.device, progress=not args.quiet,
+        videos=args.videos, data_dir=args.data_dir, splits_dir=args.splits_dir, body_model=args.body_model,
+        paper_mode=not args.true_shape, device=args.device, progress=not args.quiet,
     )  # fmt: skip
     _print_outcome(run_evaluation(req))
     return 0
@@ -273,6 +278,13 @@ def register(subparsers: Any) -> None:
     p.add_argument("--out", default=None, help="run folder (default results/PROTOCOL-SPLIT-MODE)")
     p.add_argument("--weights", action="append", default=[], metavar="NAME=PATH", help="weights of a tracker")
     p.add_argument("--clips", nargs="+", default=None, metavar="ID", help="only these clips")
+    p.add_argument("--splits-dir", default=None, metavar="DIR",
+                   help="AMASS protocols: folder of <subset>/{train,test}_split.txt "
+                   "(default ../shared/reference/amass-splits/protocol1)")
+    p.add_argument("--body-model", default=None, metavar="DIR",
+                   help="AMASS: SMPL-H/SMPL-X body-model .npz files (default: mean-shape skeleton, with a warning)")
+    p.add_argument("--true-shape", action="store_true",
+                   help="AMASS: each clip's gender and betas instead of the references' male, zero-betas body")
     p.add_argument("--max-frames", type=int, default=None, help="cut each clip to its first N frames")
     p.add_argument("--no-physics", action="store_true", help="skip the MuJoCo replay (kinematic metrics only)")
     p.add_argument("--joint-sets", choices=("jlm", "agrol"), default="jlm", help="upper/lower body joint sets")
