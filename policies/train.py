@@ -529,7 +529,7 @@ def plot_training_curves(runs: dict[str, str | Path], out: str | Path, smooth: i
             ax_val.plot(va["step"], va["MPJPE"], marker="o", label=label)
     ax_loss.set(xlabel="step", ylabel="train loss (own loss of each tracker)", yscale="log",
                 title="training loss (moving average)")  # fmt: skip
-    ax_val.set(xlabel="step", ylabel="MPJPE (cm)", title="validation MPJPE (test clips, causal, head-aligned)")
+    ax_val.set(xlabel="step", ylabel="MPJPE (cm)", title="validation MPJPE (test-split subset, head-aligned)")
     for ax in (ax_loss, ax_val):
         ax.grid(alpha=0.3)
         ax.legend()
