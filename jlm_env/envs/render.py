@@ -5,22 +5,52 @@ One MuJoCo humanoid model (the physics replayer's, with the clip's offsets) and 
 prediction is drawn with ``geom_rgba`` set per step to the paper's error colour
 ``(1 - e) (204, 204, 204) + e (255, 0, 0)`` (e = joint error in metres clipped to [0, 1]); the ghost's
 geoms are then added to the same scene (``mjv_addGeoms``, dynamic geoms only) with a translucent colour.
-Offscreen rendering needs an OpenGL backend: set ``MUJOCO_GL=egl`` (or ``osmesa``) on a headless machine.
+Offscreen rendering needs an OpenGL backend; MuJoCo picks it from ``MUJOCO_GL`` when it is first imported.
+Without a display (no ``$DISPLAY``) this module defaults ``MUJOCO_GL`` to ``egl`` before importing MuJoCo;
+if MuJoCo was already imported with the GLFW default, :class:`BodyRenderer` says so instead of failing
+inside GLFW.
+
+:meth:`BodyRenderer.draw` draws the prediction over the ghost (or the ghost alone);
+:meth:`BodyRenderer.draw_ground_truth` draws the ground truth alone as an opaque body in the ghost's colour
+(the left panel of the evaluation videos). Both take an optional camera target (``lookat``).
 """
 
 from __future__ import annotations
 
 import os
+import sys
 from typing import Any
 
-import mujoco
-import numpy as np
+if not os.environ.get("DISPLAY"):  # headless: EGL instead of GLFW (only effective before mujoco's import)
+    os.environ.setdefault("MUJOCO_GL", "egl")
+
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
 
 from jlm_env.skeleton import JOINT_NAMES
 
 GREY = np.array([204, 204, 204]) / 255.0
 RED = np.array([255, 0, 0]) / 255.0
 GHOST_RGBA = np.array([0.35, 0.75, 0.45, 0.35])
+#: The ground truth drawn alone: the ghost's colour, opaque.
+GT_RGBA = np.array([0.35, 0.75, 0.45, 1.0])
+_GLFW_BACKENDS = ("", "glfw", "enable", "enabled", "on", "true", "1")
+
+
+def _check_gl_backend() -> None:
+    """Fail clearly when MuJoCo chose GLFW (it reads ``MUJOCO_GL`` once, at its first import) but there is
+    no display for it."""
+    if os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY") or sys.platform != "linux":
+        return
+    gl_context = sys.modules.get("mujoco.rendering.classic.gl_context") or sys.modules.get("mujoco.gl_context")
+    chosen = getattr(gl_context, "_MUJOCO_GL", None)
+    if chosen is None or chosen not in _GLFW_BACKENDS:
+        return
+    now = os.environ.get("MUJOCO_GL")
+    raise RuntimeError(
+        f"offscreen rendering needs MUJOCO_GL=egl (or osmesa) on a machine without a display, but mujoco was "
+        f"imported with MUJOCO_GL={chosen!r} (GLFW){f' before MUJOCO_GL={now!r} was set' if now else ''}. "
+        "Set MUJOCO_GL=egl in the environment, or before anything imports mujoco.")
 
 
 def error_colors(errors: np.ndarray) -> np.ndarray:
@@ -77,6 +107,7 @@ class BodyRenderer:
 
             self._viewer = mj_viewer.launch_passive(m, self._pred)
         else:
+            _check_gl_backend()
             try:
                 self._renderer = mujoco.Renderer(m, self.height, self.width)
             except Exception as err:  # GL backends fail in many ways; say what to do
@@ -89,13 +120,23 @@ class BodyRenderer:
         ]
         mujoco.mj_kinematics(self.model, data)
 
-    def draw(self, offsets: np.ndarray, floor: float, gt: tuple[np.ndarray, np.ndarray],
-             pred: tuple[np.ndarray, np.ndarray, np.ndarray] | None) -> np.ndarray | None:  # fmt: skip
-        """Render the ghost ``gt`` = (root translation, local rotations) and ``pred`` = (translation,
-        rotations, per-joint errors (22,) m) or None; returns (H, W, 3) uint8 (None in human mode)."""
+    def _prepare(self, offsets: np.ndarray) -> None:
         if self._offsets is None or not np.array_equal(self._offsets, offsets):
             self._replayer.set_offsets(offsets)
             self._offsets = np.array(offsets)
+
+    def _aim(self, follow: mujoco.MjData, lookat: np.ndarray | None) -> None:
+        if lookat is None:
+            lookat = follow.xpos[int(mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, "Pelvis"))]
+        self.camera.lookat[:] = lookat
+
+    def draw(self, offsets: np.ndarray, floor: float, gt: tuple[np.ndarray, np.ndarray],
+             pred: tuple[np.ndarray, np.ndarray, np.ndarray] | None,
+             lookat: np.ndarray | None = None) -> np.ndarray | None:  # fmt: skip
+        """Render the ghost ``gt`` = (root translation, local rotations) and ``pred`` = (translation,
+        rotations, per-joint errors (22,) m) or None; returns (H, W, 3) uint8 (None in human mode).
+        The camera looks at ``lookat`` (model frame: the floor at z = 0), by default the drawn pelvis."""
+        self._prepare(offsets)
         m = self.model
         self._pose(self._gt, gt[0], gt[1], floor)
         follow = self._gt
@@ -103,7 +144,7 @@ class BodyRenderer:
             self._pose(self._pred, pred[0], pred[1], floor)
             m.geom_rgba[self._geoms] = error_colors(pred[2])[self._geom_joint]
             follow = self._pred
-        self.camera.lookat[:] = follow.xpos[int(mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "Pelvis"))]
+        self._aim(follow, lookat)
         if self._viewer is not None:
             return self._draw_human(pred is not None)
         r = self._renderer
@@ -120,6 +161,23 @@ class BodyRenderer:
         )
         m.geom_rgba[:] = self._rest_rgba
         return r.render()
+
+    def draw_ground_truth(self, offsets: np.ndarray, floor: float, gt: tuple[np.ndarray, np.ndarray],
+                          lookat: np.ndarray | None = None, rgba: np.ndarray = GT_RGBA) -> np.ndarray:  # fmt: skip
+        """Render ``gt`` = (root translation, local rotations) alone as an opaque body coloured ``rgba``
+        (offscreen only); returns (H, W, 3) uint8."""
+        if self._renderer is None:
+            raise RuntimeError("draw_ground_truth renders offscreen only (not in human mode)")
+        self._prepare(offsets)
+        m = self.model
+        self._pose(self._gt, gt[0], gt[1], floor)
+        self._aim(self._gt, lookat)
+        m.geom_rgba[self._geoms] = rgba
+        try:
+            self._renderer.update_scene(self._gt, self.camera, scene_option=self._opt)
+        finally:
+            m.geom_rgba[:] = self._rest_rgba
+        return self._renderer.render()
 
     def _draw_human(self, has_pred: bool) -> None:
         v = self._viewer
