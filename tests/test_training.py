@@ -144,3 +144,10 @@ def test_half_precision_export_loads_and_predicts_almost_the_same(tmp_path: Path
     assert np.abs(full - half).max() < 2e-2 and not np.array_equal(full, half)
     with pytest.raises(ValueError):
         export_weights(tmp_path / "h" / "best.pt", tmp_path / "x.pt", dtype="int8")
+
+
+def test_dataloader_workers_draw_the_same_batches(tmp_path: Path) -> None:
+    clips = _clips()
+    train(_cfg(tmp_path / "w0", steps=3), clips, clips[:1], progress=False)
+    train(_cfg(tmp_path / "w1", steps=3, workers=1), clips, clips[:1], progress=False)
+    assert _losses(tmp_path / "w0") == _losses(tmp_path / "w1")
