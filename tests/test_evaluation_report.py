@@ -11,8 +11,8 @@ import pytest
 from conftest import make_synthetic_clip
 from test_evaluation_helpers import LagTracker
 
+from jlm_env.envs.render import GT_RGBA, BodyRenderer, error_colors
 from jlm_env.evaluation import harness, plots, video
-from jlm_env.evaluation.render import SkeletonRenderer, error_colors
 from jlm_env.evaluation.report import ClipVideo, build_report, write_report
 from jlm_env.evaluation.results import ACKNOWLEDGEMENT, RunFolder, metrics_document
 
@@ -53,22 +53,43 @@ def test_runs_of_true():
     assert plots._runs(np.zeros(3, dtype=bool)) == []
 
 
-def test_error_colours_go_green_to_red():
-    c = error_colors(np.array([0.0, 7.5, 100.0]))
-    assert c[0, 1] == 1.0 and c[0, 0] == 0.0  # green
-    assert c[2, 0] == 1.0 and c[2, 1] == 0.0  # red
-    assert c[1, 0] == pytest.approx(1.0) and c[1, 1] == pytest.approx(1.0)  # yellow
+def _red(img: np.ndarray) -> np.ndarray:
+    """Pixels of the error colour at large error: strong red, weak green and blue."""
+    img = img.astype(int)
+    return (img[..., 0] > 150) & (img[..., 1] < 90) & (img[..., 2] < 90)
 
 
-def test_renderer_draws_the_body():
+def _green(img: np.ndarray) -> np.ndarray:
+    """Pixels of the ground-truth body (GT_RGBA, shaded): green above red and blue."""
+    img = img.astype(int)
+    return (img[..., 1] > img[..., 0] + 30) & (img[..., 1] > img[..., 2] + 30)
+
+
+def test_error_colours_are_the_papers_grey_to_red():
+    c = error_colors(np.array([0.0, 0.5, 1.0, 3.0]))  # metres
+    assert np.allclose(c[0, :3], np.array([204, 204, 204]) / 255)  # grey at no error
+    assert np.allclose(c[1, :3], (0.5 * np.array([204, 204, 204]) + 0.5 * np.array([255, 0, 0])) / 255)
+    assert np.allclose(c[2, :3], [1, 0, 0]) and np.allclose(c[3], c[2])  # red from 1 m on (clipped)
+    assert (c[:, 3] == 1).all()
+
+
+def test_body_renderer_draws_the_ground_truth_alone_and_the_prediction_red():
     clip = make_synthetic_clip(2)
-    pos = clip.joint_positions[0]
-    with SkeletonRenderer(160, 160) as r:
-        empty = r.panel([], pos[0])
-        body = r.panel([(pos, (1.0, 0.0, 0.0, 1.0))], pos[0])
-    assert body.shape == (160, 160, 3) and body.dtype == np.uint8
-    red = (body[..., 0] > 150) & (body[..., 1] < 80) & (body[..., 2] < 80)
-    assert red.sum() > 100 and ((empty[..., 0] > 150) & (empty[..., 1] < 80)).sum() == 0
+    gt = (clip.root_translation[0], clip.local_rotations[0])
+    far = np.full(22, 1.0)  # 1 m everywhere: fully red
+    r = BodyRenderer(160, 160)
+    try:
+        alone = r.draw_ground_truth(clip.offsets, 0.0, gt)
+        lifted = (clip.root_translation[0] + [0, 0, 0.7], clip.local_rotations[0], far)
+        both = r.draw(clip.offsets, 0.0, gt, lifted, lookat=clip.root_translation[0])
+        again = r.draw_ground_truth(clip.offsets, 0.0, gt)
+    finally:
+        r.close()
+    assert alone.shape == (160, 160, 3) and alone.dtype == np.uint8
+    assert _green(alone).sum() > 300 and _red(alone).sum() == 0  # the body, in the ground truth's colour
+    assert _red(both).sum() > 300 and _green(both).sum() > 100  # red prediction over the (green) ghost
+    assert np.array_equal(alone, again)  # drawing the prediction left no colours behind
+    assert GT_RGBA[3] == 1.0
 
 
 def test_worst_window():
@@ -83,15 +104,38 @@ def test_comparison_video_files(tmp_path, small_run):
     _, clips, _, _ = small_run
     clip = clips[0]
     motion, _ = harness.tracker_motion(LagTracker(), clip)
-    gt = harness.target_frames(clip).joint_positions
+    gt = harness.target_frames(clip)
     mp4, gif = tmp_path / "v.mp4", tmp_path / "v.gif"
-    video.render_comparison(gt, motion.joint_positions, harness.floor_of(clip), clip.fps, mp4, gif,
+    video.render_comparison(gt, motion, harness.floor_of(clip), clip.fps, mp4, gif,
                             max_seconds=0.5, size=160, title=clip.clip_id, pred_name="lag")
     frames = imageio.mimread(mp4, format="FFMPEG")
     assert len(frames) == 10 and frames[0].shape == (160, 320, 3)  # 0.5 s at 20 fps, two panels
+    for f in frames:
+        assert f[:, :160].std() > 10 and f[:, 160:].std() > 10  # drawn content in both panels
+        assert _green(f[:, :160]).sum() > 200  # the ground-truth body on the left
     gif_frames = imageio.mimread(gif)
     assert len(gif_frames) == 5 and gif_frames[0].shape[:2] == (160, 320)
     assert not list(tmp_path.glob(".*"))  # no temporary files left behind
+
+
+def test_comparison_video_colours_a_large_error_red(tmp_path):
+    clip = make_synthetic_clip(40, seed=3)
+    gt = harness.target_frames(clip)
+    lifted = gt.with_(root_translation=gt.root_translation + [0.0, 0.0, 0.7])  # 70 cm error at every joint
+    floor = harness.floor_of(clip)
+    mp4 = tmp_path / "lifted.mp4"
+    video.render_comparison(gt, lifted, floor, clip.fps, mp4, max_seconds=0.5, size=160, pred_name="lifted")
+    frames = imageio.mimread(mp4, format="FFMPEG")
+    assert len(frames) == 10
+    for f in frames:
+        left, right = f[:, :160], f[:-18, 160:]  # (the error colour scale is drawn in the bottom rows)
+        assert _red(left).sum() < 20 and _green(left).sum() > 200  # ground truth alone: no error colour
+        assert _red(right).sum() > 200  # the prediction, 0.7 m off: red (paper's code)
+    same = tmp_path / "same.mp4"
+    video.render_comparison(gt, gt, floor, clip.fps, same, max_seconds=0.5, size=160)
+    assert all(_red(f[:-18, 160:]).sum() < 20 for f in imageio.mimread(same, format="FFMPEG"))  # no error: grey
+    with pytest.raises(TypeError, match="rotations"):
+        video.render_comparison(gt.joint_positions, gt.joint_positions, floor, clip.fps, tmp_path / "x.mp4")
 
 
 def test_report_page(tmp_path, small_run):

@@ -43,9 +43,8 @@ def _report(root: Path) -> Path:
     doc = metrics_document(evs, protocol="synthetic", split="test", mode="batched", created="now", git_commit="x")
     clip = clips[0]
     motion, _ = harness.tracker_motion(LagTracker(), clip)
-    video.render_comparison(harness.target_frames(clip).joint_positions, motion.joint_positions,
-                            harness.floor_of(clip), clip.fps, root / "videos/a.mp4", root / "videos/a.gif",
-                            max_seconds=0.5, size=160)
+    video.render_comparison(harness.target_frames(clip), motion, harness.floor_of(clip), clip.fps,
+                            root / "videos/a.mp4", root / "videos/a.gif", max_seconds=0.5, size=160)
     vids = [ClipVideo(clip.clip_id, "lag", "videos/a.mp4", "videos/a.gif", evs["lag"][0].metrics["MPJPE"])]
     page = build_report(doc, evs, vids).replace("</body>", PROBE + "</body>")
     path = root / "report.html"

@@ -136,8 +136,8 @@ def render_worst(root: Path, trackers: dict[str, Any], clips: Sequence[MotionCli
         mp4, gif = root / f"{stem}.mp4", root / f"{stem}.gif"
         if not (mp4.exists() and gif.exists()):
             motion, _ = harness.tracker_motion(trackers[best], clip, "batched")
-            video.render_comparison(harness.target_frames(clip).joint_positions, motion.joint_positions,
-                                    harness.floor_of(clip), clip.fps, mp4, gif, title=clip.clip_id,
+            video.render_comparison(harness.target_frames(clip), motion, harness.floor_of(clip), clip.fps,
+                                    mp4, gif, title=clip.clip_id,
                                     pred_name=best)  # fmt: skip
         out.append(ClipVideo(ev.clip_id, best, f"{stem}.mp4", f"{stem}.gif", ev.metrics["MPJPE"]))
     return out
@@ -251,8 +251,8 @@ def _cmd_render(args: argparse.Namespace) -> int:
     motion, _ = harness.tracker_motion(tracker, clip, "batched")
     mp4 = Path(args.out or f"results/render/{safe_name(args.clip)}_{safe_name(args.tracker)}.mp4")
     gif = mp4.with_suffix(".gif") if args.gif else None
-    gt = harness.target_frames(clip).joint_positions
-    paths = video.render_comparison(gt, motion.joint_positions, harness.floor_of(clip), clip.fps, mp4, gif,
+    gt = harness.target_frames(clip)
+    paths = video.render_comparison(gt, motion, harness.floor_of(clip), clip.fps, mp4, gif,
                                     max_seconds=args.seconds, title=clip.clip_id, pred_name=args.tracker)  # fmt: skip
     for p in paths:
         print(p.resolve())
