@@ -63,3 +63,41 @@ def test_check_env_without_warnings_and_rgb_array_rendering() -> None:
     assert out["shape"] == [120, 160, 3] and out["dtype"] == "uint8" and out["std"] > 5
     assert out["differs"]  # the predicted body appears after the first step
     assert out["red_good"] < 20 < out["red_bad"]  # error colouring: grey when right, red when wrong
+
+
+HEADLESS = r"""
+import json, sys
+first = sys.argv[1]
+if first == "mujoco":  # mujoco imported before anything could choose its backend: a clear error
+    import mujoco
+elif first == "cli":  # the jlm-env command sets the default before its sub-commands import mujoco
+    import jlm_env.cli
+    import mujoco
+from jlm_env.envs.render import BodyRenderer
+from jlm_env.physics.replay import Replayer
+import numpy as np
+try:
+    r = BodyRenderer(64, 48)
+except RuntimeError as err:
+    print(json.dumps({"error": str(err)})); sys.exit(0)
+offsets = Replayer().offsets
+img = r.draw_ground_truth(offsets, 0.0, (np.array([0.0, 0.0, 0.93]), np.tile(np.eye(3), (22, 1, 1))))
+r.close()
+print(json.dumps({"shape": list(img.shape), "std": float(img.std())}))
+"""
+
+
+@pytest.mark.parametrize("first", ["render", "cli", "mujoco"])
+def test_headless_rendering_needs_no_mujoco_gl(first: str) -> None:
+    """No MUJOCO_GL and no display: EGL is chosen by default, or (mujoco imported first) a clear error."""
+    env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "DISPLAY", "WAYLAND_DISPLAY")}
+    proc = subprocess.run([sys.executable, "-c", HEADLESS, first], capture_output=True, text=True, env=env,
+                          timeout=120, cwd=HERE.parent)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    if first == "mujoco":
+        assert "MUJOCO_GL=egl" in out["error"] and "GLFW" in out["error"]
+        return
+    if "error" in out and "offscreen rendering failed" in out["error"]:
+        pytest.skip(f"no EGL here: {out['error']}")
+    assert out.get("shape") == [48, 64, 3] and out["std"] > 5, out
