@@ -133,7 +133,8 @@ def test_comparison_video_colours_a_large_error_red(tmp_path):
         assert _red(right).sum() > 200  # the prediction, 0.7 m off: red (paper's code)
     same = tmp_path / "same.mp4"
     video.render_comparison(gt, gt, floor, clip.fps, same, max_seconds=0.5, size=160)
-    assert all(_red(f[:-18, 160:]).sum() < 20 for f in imageio.mimread(same, format="FFMPEG"))  # no error: grey
+    same_frames = imageio.mimread(same, format="FFMPEG")
+    assert all(_red(f[:-18, 160:]).sum() < 20 for f in same_frames)  # no error: grey
     with pytest.raises(TypeError, match="rotations"):
         video.render_comparison(gt.joint_positions, gt.joint_positions, floor, clip.fps, tmp_path / "x.mp4")
 

@@ -42,7 +42,8 @@ def _check_gl_backend() -> None:
     no display for it."""
     if os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY") or sys.platform != "linux":
         return
-    gl_context = sys.modules.get("mujoco.rendering.classic.gl_context") or sys.modules.get("mujoco.gl_context")
+    modules = sys.modules
+    gl_context = modules.get("mujoco.rendering.classic.gl_context") or modules.get("mujoco.gl_context")
     chosen = getattr(gl_context, "_MUJOCO_GL", None)
     if chosen is None or chosen not in _GLFW_BACKENDS:
         return
@@ -163,7 +164,8 @@ class BodyRenderer:
         return r.render()
 
     def draw_ground_truth(self, offsets: np.ndarray, floor: float, gt: tuple[np.ndarray, np.ndarray],
-                          lookat: np.ndarray | None = None, rgba: np.ndarray = GT_RGBA) -> np.ndarray:  # fmt: skip
+                          lookat: np.ndarray | None = None,
+                          rgba: np.ndarray = GT_RGBA) -> np.ndarray:  # fmt: skip
         """Render ``gt`` = (root translation, local rotations) alone as an opaque body coloured ``rgba``
         (offscreen only); returns (H, W, 3) uint8."""
         if self._renderer is None:

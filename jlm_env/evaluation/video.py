@@ -30,7 +30,7 @@ def _motion_arrays(motion: Any, what: str) -> tuple[np.ndarray, np.ndarray, np.n
     """(root translation (N, 3), local rotations (N, 22, 3, 3), joint positions (N, 22, 3)) of a motion."""
     if not all(hasattr(motion, a) for a in ("root_translation", "local_rotations", "joint_positions")):
         raise TypeError(f"{what} must be a motion with root_translation, local_rotations and joint_positions "
-                        f"(a MotionClip or a harness.PlacedMotion): the humanoid is posed by joint rotations, "
+                        "(a MotionClip or a harness.PlacedMotion): the humanoid is posed by joint rotations, "
                         f"got {type(motion).__name__}")  # fmt: skip
     trans = np.asarray(motion.root_translation, dtype=np.float64)
     local = np.asarray(motion.local_rotations, dtype=np.float64)
@@ -68,7 +68,8 @@ def _label(img: np.ndarray, lines: list[str], colorbar: bool = False) -> np.ndar
 
 
 def comparison_frames(gt: Any, pred: Any, floor: float, fps: float, *, out_fps: float = 20.0,
-                      max_seconds: float = 6.0, size: int = 320, title: str = "", pred_name: str = "prediction",
+                      max_seconds: float = 6.0, size: int = 320, title: str = "",
+                      pred_name: str = "prediction",
                       offsets: np.ndarray | None = None) -> Iterator[np.ndarray]:  # fmt: skip
     """(H, 2H, 3) frames over the worst ``max_seconds`` of the clip at about ``out_fps``: the ground truth
     (left, alone) and the prediction (right, coloured by per-joint error, the ground truth as a ghost).
