@@ -128,9 +128,9 @@ def _video_html(videos: Sequence[ClipVideo]) -> str:
         media = f'<img alt="{html.escape(v.clip_id)} animation" src="{html.escape(v.gif)}" width="600">' if v.gif else ""
         link = f' <a href="{html.escape(v.mp4)}">MP4</a>' if v.mp4 else ""
         items.append(f"<figure>{media}<figcaption>{html.escape(v.clip_id)}: {html.escape(v.tracker)}, "
-                     f"MPJPE {v.mpjpe:.2f} cm{link}. Left ground truth; right the prediction coloured by joint "
-                     "error (green 0 to red 15 cm or more) over a grey ghost of the ground truth; the clip's "
-                     "worst seconds.</figcaption></figure>")  # fmt: skip
+                     f"MPJPE {v.mpjpe:.2f} cm{link}. Left the ground truth (green); right the prediction coloured "
+                     "by joint error with the AvatarJLM paper's code (grey at 0 to red at 1 m or more) over a "
+                     "translucent ghost of the ground truth; the clip's worst seconds.</figcaption></figure>")  # fmt: skip
     return f'<div class="videos">{"".join(items)}</div>'
 
 
