@@ -60,7 +60,7 @@ def test_wrong_prediction_gives_positive_differentiable_loss(batch: dict[str, to
         pose.grad = None
         total.backward()
         assert pose.grad is not None and pose.grad.abs().sum() > 0
-    assert float(terms["rotation"]) > 0
+    assert float(terms["rotation"].detach()) > 0
     w = JLMLossWeights()
     _, jt = jlm_loss(out, t, w)
     assert set(jt) >= {"root", "local", "fk_positions", "hand", "velocity1", "velocity3", "velocity5",
