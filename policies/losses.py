@@ -142,6 +142,9 @@ class JLMLossWeights:
     contact: float = 20.0
     penetration: float = 1.0
     foot_height: float = 0.5
+    #: Also apply every pose term to the stage-1 pose. The released training does not (its prediction lists
+    #: hold the final pose only; stage 1 is supervised by its head-relative positions and through the tokens).
+    stage1_pose_terms: bool = False
 
 
 @dataclass(frozen=True)
@@ -192,10 +195,10 @@ def jlm_pose_terms(pose: Tensor, t: Targets, w: JLMLossWeights, prefix: str = ""
 
 def jlm_loss(outputs: Mapping[str, Tensor], t: Targets, w: JLMLossWeights = JLMLossWeights()
              ) -> tuple[Tensor, dict[str, Tensor]]:  # fmt: skip
-    """AvatarJLM: every pose term on the final pose and (as the reference does for each of its
-    predictions) on the stage-1 pose, plus the stage-1 head-relative position term."""
+    """AvatarJLM as released: every pose term on the final pose, plus the stage-1 head-relative position
+    term (``w.stage1_pose_terms`` adds the pose terms on the stage-1 pose as well, an option)."""
     terms = jlm_pose_terms(outputs["pose"], t, w)
-    if "stage1_pose" in outputs:
+    if w.stage1_pose_terms and "stage1_pose" in outputs:
         terms.update(jlm_pose_terms(outputs["stage1_pose"], t, w, prefix="stage1_"))
     if "stage1_positions" in outputs:
         terms["stage1_positions"] = w.stage1_positions * stage1_position_loss(outputs["stage1_positions"],

@@ -61,10 +61,11 @@ def test_wrong_prediction_gives_positive_differentiable_loss(batch: dict[str, to
         total.backward()
         assert pose.grad is not None and pose.grad.abs().sum() > 0
     assert float(terms["rotation"].detach()) > 0
-    w = JLMLossWeights()
-    _, jt = jlm_loss(out, t, w)
-    assert set(jt) >= {"root", "local", "fk_positions", "hand", "velocity1", "velocity3", "velocity5",
-                       "contact", "penetration", "foot_height", "stage1_positions", "stage1_local"}  # fmt: skip
+    _, jt = jlm_loss(out, t, JLMLossWeights())
+    assert set(jt) == {"root", "local", "fk_positions", "hand", "velocity1", "velocity3", "velocity5",
+                       "contact", "penetration", "foot_height", "stage1_positions"}  # released: final pose only
+    _, jt1 = jlm_loss(out, t, JLMLossWeights(stage1_pose_terms=True))
+    assert set(jt1) == set(jt) | {"stage1_" + k for k in jt if k != "stage1_positions"}
 
 
 def test_velocity_and_contact_terms() -> None:
