@@ -160,3 +160,14 @@ def test_report_page(tmp_path, small_run):
     assert 'id=\'clip-synthetic5\'' in page and f"{doc['trackers']['lag']['MPJPE']:.2f}" in page
     path = write_report(tmp_path, doc, evs, vids)
     assert path.read_text() == page
+
+
+def test_best_cell_is_the_value_closest_to_the_ground_truth() -> None:
+    from jlm_env.evaluation.report import metrics_table
+
+    doc = {"trackers": {"a": {"MPJPE": 5.0, "Jitter": 2.0}, "b": {"MPJPE": 7.0, "Jitter": 11.0}},
+           "ground_truth": {"MPJPE": 0.0, "Jitter": 12.0}, "units": {}}  # fmt: skip
+    table = metrics_table(doc)
+    assert '<td class="best">5.00</td>' in table  # lowest error
+    assert '<td class="best">11.00</td>' in table  # jitter closest to the capture's own, not the lowest
+    assert '<td class="best">2.00</td>' not in table

@@ -62,14 +62,22 @@ def _cell(v: float | None) -> str:
 
 
 def metrics_table(doc: Mapping[str, Any]) -> str:
-    """The summary table, best tracker value per column in bold (the ground truth row is not ranked)."""
+    """The summary table, best tracker value per column in bold: the one closest to the ground truth's own
+    figure (zero for errors, but e.g. the capture's own jitter or penetration), else the lowest (highest for
+    contact scores). The ground truth row is not ranked."""
     cols = table_columns(doc)
     units = doc.get("units", {})
     trackers = doc["trackers"]
+    gt = doc.get("ground_truth") or {}
     best: dict[str, float] = {}
     for c in cols:
         vals = [m[c] for m in trackers.values() if math.isfinite(m.get(c, math.nan))]
-        if vals:
+        if not vals:
+            continue
+        target = gt.get(c, math.nan)
+        if math.isfinite(target):  # closest to what the capture itself scores (its own jitter, penetration...)
+            best[c] = min(vals, key=lambda v: abs(v - target))
+        else:
             best[c] = max(vals) if c in HIGHER_IS_BETTER else min(vals)
     head = "".join(f"<th>{html.escape(header_label(c, units))}</th>" for c in cols)
     rows = []
