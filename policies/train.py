@@ -34,12 +34,11 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
+from jlm_env.evaluation.harness import place_poses
 from jlm_env.io_utils import atomic_write, atomic_write_json
 from jlm_env.metrics.kinematic import kinematic_metrics, mean_over_sequences
 from jlm_env.motion import MotionClip
-from jlm_env.pose import head_aligned_translation, pose_to_rotations
 from jlm_env.signals import POS, sparse_signal
-from jlm_env.skeleton import forward_kinematics
 from policies.augment import AugmentConfig
 from policies.data import WindowBatches, WindowConfig, to_device
 from policies.losses import loss_for, make_targets
@@ -128,11 +127,10 @@ def eval_sequences(clips: Sequence[MotionClip], max_frames: int = 0) -> list[Eva
 
 def evaluate_poses(seq: EvalSequence, poses: np.ndarray) -> dict[str, float]:
     """Head-align (T, 132) predicted poses on the tracked head and score them against the ground truth."""
-    local = pose_to_rotations(poses)
     head = seq.signal[:, POS][:, 0:3].astype(np.float64)
-    trans = head_aligned_translation(local, seq.offsets, head)
-    pos, _ = forward_kinematics(local, trans, seq.offsets)
-    return kinematic_metrics(pos, seq.gt_positions, local, seq.gt_local, seq.floor, fps=seq.fps)
+    placed = place_poses(poses, head, seq.offsets)
+    return kinematic_metrics(placed.joint_positions, seq.gt_positions, placed.local_rotations, seq.gt_local,
+                             seq.floor, fps=seq.fps)  # fmt: skip
 
 
 def evaluate_tracker(tracker: Any, sequences: Sequence[EvalSequence], progress: bool = False) -> dict[str, float]:
