@@ -32,7 +32,8 @@ class AgrolMLPConfig:
 
 
 class MLPBlock(nn.Module):
-    """x += SiLU(frame mixing(LN(x))); x += SiLU(Linear(LN(x)))."""
+    """x += SiLU(frame mixing(LN(x))); x += SiLU(Linear(LN(x))), on frame-major (F, B, D) tensors, where the
+    frame mixing (the released 1x1 ``Conv1d`` over frames) is one matrix product with no copies."""
 
     def __init__(self, dim: int, frames: int) -> None:
         super().__init__()
@@ -41,9 +42,19 @@ class MLPBlock(nn.Module):
         self.norm0 = nn.LayerNorm(dim)
         self.norm1 = nn.LayerNorm(dim)
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        x = x + F.silu(self.fc0(self.norm0(x)))
+    def forward(self, x: torch.Tensor, last_only: bool = False) -> torch.Tensor:
+        """(F, B, D) -> (F, B, D), or (1, B, D) for the last frame only (``last_only``)."""
+        x = (x[-1:] if last_only else x) + F.silu(self.mix(self.norm0(x), last_only))
         return x + F.silu(self.fc1(self.norm1(x)))
+
+    def mix(self, h: torch.Tensor, last_only: bool = False) -> torch.Tensor:
+        """``fc0`` on frame-major (F, B, D): the same numbers as the Conv1d on (B, F, D), optionally only its
+        last output frame."""
+        w, b = self.fc0.weight[..., 0], self.fc0.bias
+        if last_only:
+            w, b = w[-1:], b[-1:]
+        F_, B, D = h.shape
+        return torch.addmm(b[:, None], w, h.reshape(F_, B * D)).reshape(w.shape[0], B, D)
 
 
 class BaseMLP(nn.Module):
@@ -51,14 +62,20 @@ class BaseMLP(nn.Module):
         super().__init__()
         self.mlps = nn.Sequential(*(MLPBlock(dim, frames) for _ in range(num_layers)))
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.mlps(x)
+    def forward(self, x: torch.Tensor, last_only: bool = False) -> torch.Tensor:
+        """(B, F, D) -> (B, F, D) (or (B, 1, D) with ``last_only``); frame-major inside."""
+        x = x.transpose(0, 1).contiguous()
+        for i, block in enumerate(self.mlps):
+            x = block(x, last_only=last_only and i == len(self.mlps) - 1)
+        return x.transpose(0, 1)
 
 
 class AgrolMLP(nn.Module):
-    """(B, 196, 54) -> {"pose": (B, 196, 132)}: every frame of the window."""
+    """(B, 196, 54) -> {"pose": (B, 196, 132)}: every frame of the window; with ``last_only=True`` (what the
+    causal tracker asks for) (B, 1, 132): the last block and the output layer for the last frame only."""
 
     output_frames = "all"
+    supports_last_only = True
     config_class = AgrolMLPConfig
     tracker_name = "agrol-mlp"
     window_start = "pad"
@@ -70,13 +87,13 @@ class AgrolMLP(nn.Module):
         self.motion_mlp = BaseMLP(c.latent_dim, c.window, c.num_layers)
         self.output_fc = nn.Linear(c.latent_dim, c.output_dim)
 
-    def forward(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
+    def forward(self, x: torch.Tensor, last_only: bool = False) -> dict[str, torch.Tensor]:
         c = self.config
         if x.dim() != 3 or x.shape[1:] != (c.window, c.input_dim):
             raise ValueError(f"AGRoL-MLP: expected input (B, {c.window}, {c.input_dim}) (a fixed window), "
                              f"got {tuple(x.shape)}")  # fmt: skip
         with full_precision(x):
             h = self.input_fc(x.float())
-        h = self.motion_mlp(h)  # bf16 under an autocast
+        h = self.motion_mlp(h, last_only=last_only)  # bf16 under an autocast
         with full_precision(h):
             return {"pose": self.output_fc(h.float())}

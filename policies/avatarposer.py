@@ -15,6 +15,7 @@ from torch import nn
 
 from jlm_env.signals import SIGNAL_DIM
 from policies.base import full_precision
+from policies.layers import encoder_layer_forward
 
 
 @dataclass
@@ -52,7 +53,18 @@ class AvatarPoser(nn.Module):
             raise ValueError(f"AvatarPoser: expected input (B, W, {self.config.input_dim}), got {tuple(x.shape)}")
         with full_precision(x):
             h = self.linear_embedding(x.float())
-        h = self.transformer_encoder(h)[:, -1]  # bf16 under an autocast
+        h = self.encode_last(h)  # bf16 under an autocast
         with full_precision(h):
             h = h.float()
             return {"pose": torch.cat([self.stabilizer(h), self.joint_rotation_decoder(h)], dim=-1)}
+
+    def encode_last(self, h: torch.Tensor) -> torch.Tensor:
+        """(B, W, D) embedded window -> (B, D) encoder output at its last frame. Outside training the last
+        layer computes that one position only (the same numbers, a third less work); training runs the
+        stock layers so that dropout draws stay those of ``nn.TransformerEncoder``."""
+        if self.training:
+            return self.transformer_encoder(h)[:, -1]
+        layers = self.transformer_encoder.layers
+        for layer in layers[:-1]:
+            h = layer(h)
+        return encoder_layer_forward(layers[-1], h, last_only=True)[:, 0]

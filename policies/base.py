@@ -8,7 +8,9 @@ section 3). ``forward(x)`` returns a dict:
 
 * ``"pose"``: (B, W, 132) for models that predict every frame of the window (class attribute
   ``output_frames = "all"``: jlm, agrol-mlp) or (B, 132) for last-frame models (``output_frames = "last"``:
-  avatarposer). 132 = global root orientation 6D + the 21 local joint rotations 6D (first two columns), the
+  avatarposer). An "all" model with the class attribute ``supports_last_only = True`` also takes
+  ``forward(x, last_only=True)`` and may then compute the last frame only (agrol-mlp), which the causal
+  trackers ask for. 132 = global root orientation 6D + the 21 local joint rotations 6D (first two columns), the
   layout of ``jlm_env.pose``.
 * jlm also returns ``"stage1_pose"`` (B, W, 132) (the stage-1 regressor's pose) and ``"stage1_positions"``
   (B, W, 22, 3) (stage-1 FK joint positions relative to the head, tracked joints replaced by the input's: the
@@ -168,8 +170,9 @@ class ModelTracker(Tracker):
 
     def _run(self, windows: torch.Tensor) -> torch.Tensor:
         """(B, w, 54) windows -> (B, 132) float32 pose of each window's last frame."""
+        kwargs = {"last_only": True} if getattr(self.model, "supports_last_only", False) else {}
         with torch.inference_mode(), autocast(self.device, self.bf16):
-            pose = self.model(windows.to(self.device))["pose"]
+            pose = self.model(windows.to(self.device), **kwargs)["pose"]
         pose = pose[:, -1] if pose.dim() == 3 else pose
         return pose.float().cpu()
 

@@ -37,6 +37,7 @@ from jlm_env.rotations import (matrix_to_rot6d_torch, quat_to_matrix_torch, rot6
 from jlm_env.signals import SIGNAL_DIM
 from jlm_env.skeleton import HEAD, NUM_JOINTS, PARENTS, TRACKED, Skeleton, forward_kinematics_torch
 from policies.base import full_precision
+from policies.layers import encoder_layer_forward
 
 POSE_DIM = NUM_JOINTS * 6  # 132
 NUM_TOKENS = 2 * NUM_JOINTS + 1  # 45: positions, rotations, input token (last)
@@ -157,35 +158,8 @@ def encoder_layer(c: AvatarJLMConfig) -> nn.TransformerEncoder:
 
 
 def layer_forward(block: nn.TransformerEncoder, x: torch.Tensor, last_only: bool = False) -> torch.Tensor:
-    """The post-norm encoder layer of ``block`` on (N, L, D), written out with ``scaled_dot_product_attention``
-    (the same numbers as ``block(x)``, but faster on CPU for many short sequences than PyTorch's fused path).
-    ``last_only``: the output at the last position only, (N, 1, D), attending to all L positions."""
-    layer = block.layers[0]
-    attn = layer.self_attn
-    N, L, D = x.shape
-    H = attn.num_heads
-    w, b = attn.in_proj_weight, attn.in_proj_bias
-    if last_only:
-        q_in = x[:, -1:]
-        q = F.linear(q_in, w[:D], b[:D])
-        k, v = F.linear(x, w[D:], b[D:]).chunk(2, dim=-1)
-    else:
-        q_in = x
-        q, k, v = F.linear(x, w, b).chunk(3, dim=-1)
-    heads = lambda t: t.reshape(N, t.shape[1], H, D // H).transpose(1, 2)  # noqa: E731
-    a = attention(heads(q), heads(k), heads(v), attn.dropout if layer.training else 0.0)
-    a = attn.out_proj(a.transpose(1, 2).reshape(N, q_in.shape[1], D))
-    h = layer.norm1(q_in + layer.dropout1(a))
-    return layer.norm2(h + layer.dropout2(layer.linear2(layer.dropout(layer.activation(layer.linear1(h))))))
-
-
-def attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, dropout: float) -> torch.Tensor:
-    """Softmax attention (N, H, L, dh). Small heads use explicit batched products, which beat PyTorch's
-    fused CPU kernel on many short sequences; wide heads use the fused kernel."""
-    if q.shape[-1] >= 32 or q.is_cuda:
-        return F.scaled_dot_product_attention(q, k, v, dropout_p=dropout)
-    w = torch.softmax((q * q.shape[-1] ** -0.5) @ k.transpose(-1, -2), dim=-1)
-    return F.dropout(w, dropout, training=dropout > 0) @ v
+    """The single post-norm layer of ``block`` on (N, L, D) (:func:`policies.layers.encoder_layer_forward`)."""
+    return encoder_layer_forward(block.layers[0], x, last_only)
 
 
 class AlternatingEncoder(nn.Module):

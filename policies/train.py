@@ -63,6 +63,7 @@ class TrainConfig:
     lr_decay_at: float = 0.6  # fraction of the steps after which the LR is multiplied by lr_gamma
     lr_gamma: float = 0.1
     window: int = 0  # 0 = the model's own window
+    dropout: float = -1.0  # < 0 = the model's own (0.1 for avatarposer and jlm); agrol-mlp has none
     seed: int = 0
     bf16: bool = False
     grad_clip: float = 0.0  # 0 = off (the released configs do not clip)
@@ -89,12 +90,24 @@ class TrainConfig:
                              f"{self.lr})")  # fmt: skip
         if not 0.0 < self.lr_decay_at <= 1.0:
             raise ValueError(f"lr_decay_at must be in (0, 1], got {self.lr_decay_at}")
+        if self.dropout >= 1.0:
+            raise ValueError(f"dropout must be < 1 (or < 0 for the model's own), got {self.dropout}")
         if self.log_every < 1 or self.checkpoint_every < 1:
             raise ValueError("log_every and checkpoint_every must be >= 1")
 
     @property
     def model_spec(self) -> str:
         return f"jlm:{self.config}" if self.tracker == "jlm" else self.tracker
+
+
+def model_overrides(cfg: TrainConfig) -> dict[str, Any]:
+    """The model-config fields a run replaces (window, dropout), checked against the tracker."""
+    out: dict[str, Any] = {"window": cfg.window} if cfg.window else {}
+    if cfg.dropout >= 0:
+        if cfg.tracker == "agrol-mlp":
+            raise ValueError("--dropout: agrol-mlp has no dropout layers")
+        out["dropout"] = cfg.dropout
+    return out
 
 
 # ----------------------------------------------------------------------------------------- evaluation
@@ -266,7 +279,7 @@ def train(cfg: TrainConfig, train_clips: Sequence[MotionClip] | None = None,
     random.seed(cfg.seed)
     np.random.seed(cfg.seed)
     torch.manual_seed(cfg.seed)
-    model = build_model(cfg.model_spec, **({"window": cfg.window} if cfg.window else {})).to(device)
+    model = build_model(cfg.model_spec, **model_overrides(cfg)).to(device)
     raw_model = model
     window = int(model.config.window)
     loss_fn = loss_for(cfg.tracker)
@@ -443,7 +456,7 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
         "tracker": "avatarposer | agrol-mlp | jlm", "config": "jlm configuration: small | paper",
         "protocol": "data protocol (cmu-sample, cmu-sample-xsub, ...)", "out": "run folder (runs/NAME)",
         "lr_decay_at": "fraction of the steps after which the LR drops by --lr-gamma",
-        "window": "window frames (0 = the model's)", "val_every": "validate every N steps (0 = at the end only)",
+        "window": "window frames (0 = the model's)", "dropout": "dropout of the transformer layers (< 0 = the model's)", "val_every": "validate every N steps (0 = at the end only)",
         "val_clips": "test clips for interval validation (0 = all)",
         "val_frames": "frames per validation clip (0 = all)", "workers": "DataLoader worker processes",
         "threads": "torch threads (0 = default)", "max_minutes": "wall-clock budget for training (0 = none)",

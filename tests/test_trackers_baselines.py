@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+import torch.nn.functional as F
 
 from jlm_env.pose import pose_to_rotations
 from jlm_env.rotations import Y_UP_TO_Z_UP, matrix_to_rot6d, rot_x, rot_z
@@ -74,6 +75,17 @@ def test_avatarposer_as_released() -> None:
     assert all(p.grad is not None for p in model.parameters())
 
 
+def test_avatarposer_last_position_path_equals_the_stock_encoder() -> None:
+    """In eval mode the last layer computes the last frame only; the numbers are the stock encoder's."""
+    torch.manual_seed(0)
+    model = AvatarPoser(AvatarPoserConfig(embed_dim=32, nhead=4, ff_dim=64, head_hidden=16)).eval()
+    x = torch.from_numpy(np.stack([signals(41, 1), signals(41, 2)]))
+    with torch.no_grad():
+        h = model.transformer_encoder(model.linear_embedding(x))[:, -1]
+        stock = torch.cat([model.stabilizer(h), model.joint_rotation_decoder(h)], dim=-1)
+        torch.testing.assert_close(model(x)["pose"], stock, atol=1e-5, rtol=0)
+
+
 def test_avatarposer_streaming_equals_batched() -> None:
     torch.manual_seed(0)
     model = build_model("avatarposer")
@@ -114,6 +126,23 @@ def test_agrol_mlp_forward_backward() -> None:
     assert out["pose"].shape == (2, 8, 132) and model.output_frames == "all"
     out["pose"].abs().mean().backward()
     assert all(p.grad is not None and torch.isfinite(p.grad).all() for p in model.parameters())
+
+
+def test_agrol_mlp_fast_paths_match_the_released_convolution() -> None:
+    """The frame mixing as one matrix product equals the released Conv1d over frames, and ``last_only``
+    (what the causal tracker runs) equals the last frame of the full forward pass."""
+    model = small_agrol()
+    x = torch.from_numpy(np.stack([signals(8, 1), signals(8, 2), signals(8, 3)]))
+    with torch.no_grad():
+        h = model.input_fc(x)
+        for block in model.motion_mlp.mlps:  # the released block: Conv1d(frames, frames, 1) on (B, F, D)
+            h = h + F.silu(block.fc0(block.norm0(h)))
+            h = h + F.silu(block.fc1(block.norm1(h)))
+        released = model.output_fc(h)
+        full, last = model(x)["pose"], model(x, last_only=True)["pose"]
+    assert last.shape == (3, 1, 132)
+    torch.testing.assert_close(full, released, atol=1e-5, rtol=0)
+    torch.testing.assert_close(last[:, 0], released[:, -1], atol=1e-5, rtol=0)
 
 
 def test_agrol_mlp_streaming_is_causal_and_equals_batched() -> None:

@@ -71,6 +71,17 @@ def test_exported_weights_load_as_a_tracker_and_validation_is_logged(tmp_path: P
     assert (tmp_path / "r" / "tb").is_dir()
 
 
+def test_dropout_option_reaches_the_model_and_is_checked(tmp_path: Path) -> None:
+    clips = _clips()
+    train(_cfg(tmp_path / "r", steps=2, dropout=0.0), clips, clips[:1], progress=False)
+    ck = torch.load(tmp_path / "r" / "last.pt", weights_only=True)
+    assert ck["config"]["dropout"] == 0.0 and ck["train_config"]["dropout"] == 0.0
+    with pytest.raises(ValueError, match="dropout"):
+        TrainConfig(dropout=1.0)
+    with pytest.raises(ValueError, match="agrol-mlp has no dropout"):
+        train(_cfg(tmp_path / "a", tracker="agrol-mlp", dropout=0.2), clips, clips[:1], progress=False)
+
+
 def test_lr_schedule_drops_tenfold_at_sixty_percent(tmp_path: Path) -> None:
     train(_cfg(tmp_path / "s", steps=10), _clips(), _clips()[:1], progress=False)
     with open(tmp_path / "s" / "train.csv", newline="") as f:

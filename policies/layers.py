@@ -1,0 +1,43 @@
+"""Transformer layer arithmetic shared by the trackers (AvatarJLM's spatial/temporal layers, AvatarPoser's
+last layer): PyTorch's encoder layer with its own parameters, written out so that a window's last position
+can be computed alone."""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+
+def encoder_layer_forward(layer: nn.TransformerEncoderLayer, x: torch.Tensor, last_only: bool = False) -> torch.Tensor:
+    """A post-norm ``nn.TransformerEncoderLayer`` (ReLU, batch_first) on (N, L, D), written out: the same
+    numbers as ``layer(x)``, but faster on CPU for many short sequences than PyTorch's fused path.
+    ``last_only``: the output at the last position only, (N, 1, D), attending to all L positions: what a
+    causal tracker needs from the last layer of a window."""
+    if layer.norm_first:
+        raise ValueError("encoder_layer_forward: only post-norm layers (norm_first=False)")
+    attn = layer.self_attn
+    N, L, D = x.shape
+    H = attn.num_heads
+    w, b = attn.in_proj_weight, attn.in_proj_bias
+    if last_only:
+        q_in = x[:, -1:]
+        q = F.linear(q_in, w[:D], b[:D])
+        k, v = F.linear(x, w[D:], b[D:]).chunk(2, dim=-1)
+    else:
+        q_in = x
+        q, k, v = F.linear(x, w, b).chunk(3, dim=-1)
+    heads = lambda t: t.reshape(N, t.shape[1], H, D // H).transpose(1, 2)  # noqa: E731
+    a = attention(heads(q), heads(k), heads(v), attn.dropout if layer.training else 0.0)
+    a = attn.out_proj(a.transpose(1, 2).reshape(N, q_in.shape[1], D))
+    h = layer.norm1(q_in + layer.dropout1(a))
+    return layer.norm2(h + layer.dropout2(layer.linear2(layer.dropout(layer.activation(layer.linear1(h))))))
+
+
+def attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, dropout: float) -> torch.Tensor:
+    """Softmax attention (N, H, L, dh). Small heads use explicit batched products, which beat PyTorch's
+    fused CPU kernel on many short sequences; wide heads use the fused kernel."""
+    if q.shape[-1] >= 32 or q.is_cuda:
+        return F.scaled_dot_product_attention(q, k, v, dropout_p=dropout)
+    w = torch.softmax((q * q.shape[-1] ** -0.5) @ k.transpose(-1, -2), dim=-1)
+    return F.dropout(w, dropout, training=dropout > 0) @ v
