@@ -48,6 +48,22 @@ def test_tracker_fingerprint_follows_the_weight_file(tmp_path):
     assert ecli.tracker_fingerprint("tpose", None) == "tpose"
 
 
+def test_bf16_runs_learned_trackers_in_bf16_and_keeps_their_results_apart(shared_data, tmp_path):
+    assert build_parser().parse_args(["evaluate", "--tracker", "jlm", "--bf16"]).bf16
+    trackers, _ = ecli.build_trackers(["tpose", "avatarposer"], {}, "cpu", skip_missing=False, bf16=True)
+    assert trackers["avatarposer"].bf16 and not hasattr(trackers["tpose"], "bf16")
+    assert ecli.tracker_fingerprint("avatarposer", None, bf16=True).endswith("+bf16")
+    assert ecli.tracker_fingerprint("tpose", None, bf16=True) == "tpose"
+    docs = {}
+    for bf16 in (False, True):  # the same folder: the bf16 run must not reuse the fp32 clip results
+        req = ecli.EvaluationRequest(trackers=["avatarposer"], out=tmp_path / "run", clips=["09_10"], max_frames=60,
+                                     videos=0, physics=False, bf16=bf16, progress=False)  # fmt: skip
+        docs[bf16] = ecli.run_evaluation(req).doc
+    fp32, bf = docs[False]["trackers"]["avatarposer"]["MPJPE"], docs[True]["trackers"]["avatarposer"]["MPJPE"]
+    assert docs[True]["precision"] == "bf16" and docs[False]["precision"] == "fp32"
+    assert fp32 != bf and bf == pytest.approx(fp32, abs=0.5)  # cm: bf16 changes the figure a little
+
+
 def test_select_clips(synthetic_clip):
     other = synthetic_clip.with_(clip_id="b")
     assert [len(c) for c in ecli.select_clips([synthetic_clip, other], ["b"], 30)] == [30]

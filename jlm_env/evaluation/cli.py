@@ -41,6 +41,7 @@ class EvaluationRequest:
     body_model: str | None = None  # AMASS: folder of SMPL-H/SMPL-X body-model .npz files
     paper_mode: bool = True  # AMASS: male model, zero betas (the references); False: true gender and shape
     device: str = "cpu"
+    bf16: bool = False  # built-in learned trackers run their encoders under bf16 autocast
     progress: bool = True
 
 
@@ -78,26 +79,36 @@ def select_clips(clips: Sequence[MotionClip], ids: Sequence[str] | None, max_fra
     return chosen
 
 
-def tracker_fingerprint(spec: str, weights: str | None) -> str:
+def tracker_fingerprint(spec: str, weights: str | None, bf16: bool = False) -> str:
     """``spec`` plus the SHA-256 of its weight file (given, or the shipped one of a built-in learned
-    tracker), so results of other weights under the same name are not reused."""
+    tracker) and ``+bf16`` when it ran in bf16, so results of other weights or another precision under the
+    same name are not reused."""
     import hashlib
 
     from policies.registry import default_weights_path, is_builtin
 
+    suffix = "+bf16" if bf16 and runs_in_bf16(spec) else ""
     path = Path(weights) if weights else (default_weights_path(spec) if is_builtin(spec) else None)
     if path is None or not path.is_file():
-        return spec
+        return spec + suffix
     h = hashlib.sha256()
     with open(path, "rb") as f:
         for block in iter(lambda: f.read(1 << 20), b""):
             h.update(block)
-    return f"{spec}@sha256:{h.hexdigest()[:16]}"
+    return f"{spec}@sha256:{h.hexdigest()[:16]}{suffix}"
+
+
+def runs_in_bf16(spec: str) -> bool:
+    """Whether ``--bf16`` applies to ``spec``: the built-in learned trackers (plugins keep their own precision)."""
+    from policies.registry import MODEL_CLASSES
+
+    return spec.partition(":")[0] in MODEL_CLASSES
 
 
 def build_trackers(specs: Sequence[str], weights: dict[str, str], device: str,
-                   skip_missing: bool) -> tuple[dict[str, Any], dict[str, str]]:  # fmt: skip
-    """spec -> tracker, and spec -> reason for the ones skipped (missing weights, only if ``skip_missing``)."""
+                   skip_missing: bool, bf16: bool = False) -> tuple[dict[str, Any], dict[str, str]]:  # fmt: skip
+    """spec -> tracker, and spec -> reason for the ones skipped (missing weights, only if ``skip_missing``).
+    ``bf16``: the built-in learned trackers run under bf16 autocast."""
     from policies.registry import make_tracker
 
     unknown = set(weights) - set(specs)
@@ -106,7 +117,8 @@ def build_trackers(specs: Sequence[str], weights: dict[str, str], device: str,
     trackers, skipped = {}, {}
     for spec in dict.fromkeys(specs):
         try:
-            trackers[spec] = make_tracker(spec, weights=weights.get(spec), device=device)
+            extra = {"bf16": True} if bf16 and runs_in_bf16(spec) else {}
+            trackers[spec] = make_tracker(spec, weights=weights.get(spec), device=device, **extra)
         except FileNotFoundError as err:
             if not skip_missing:
                 raise
@@ -160,14 +172,14 @@ def run_evaluation(req: EvaluationRequest) -> EvaluationOutcome:
     run.check_config({"protocol": req.protocol, "split": req.split, "mode": req.mode, "physics": req.physics,
                       "joint_sets": req.joint_sets, "max_frames": req.max_frames, "trackers": list(req.trackers),
                       "clips": list(req.clips) if req.clips else None})  # fmt: skip
-    trackers, skipped = build_trackers(req.trackers, req.weights, req.device, req.skip_missing_weights)
+    trackers, skipped = build_trackers(req.trackers, req.weights, req.device, req.skip_missing_weights, req.bf16)
     if not trackers:
         raise ValueError(f"no tracker to evaluate ({'; '.join(skipped.values())})")
     clips = load_split(req.protocol, req.split, data_dir=req.data_dir, progress=req.progress,
                        splits_dir=req.splits_dir, body_model=req.body_model, paper_mode=req.paper_mode)  # fmt: skip
     clips = select_clips(clips, req.clips, req.max_frames)
     physics = harness.PhysicsJudge() if req.physics else None
-    prints = {name: tracker_fingerprint(name, req.weights.get(name)) for name in trackers}
+    prints = {name: tracker_fingerprint(name, req.weights.get(name), req.bf16) for name in trackers}
     evaluations = harness.evaluate_clips(run, trackers, clips, mode=req.mode, physics=physics,
                                          joint_sets=req.joint_sets, progress=req.progress,
                                          fingerprints=prints)  # fmt: skip
@@ -176,11 +188,15 @@ def run_evaluation(req: EvaluationRequest) -> EvaluationOutcome:
         notes.append("Physics replay was off (--no-physics): no physical metrics.")
     if req.max_frames:
         notes.append(f"Each clip was cut to its first {req.max_frames} frames (--max-frames).")
+    if req.bf16:
+        in_bf16 = [name for name in trackers if runs_in_bf16(name)]
+        notes.append(f"Learned trackers ran under bf16 autocast (--bf16): {', '.join(in_bf16) or 'none'}; "
+                     "their figures differ slightly from fp32.")
     notes.append(f"Upper/lower joint sets: {req.joint_sets}.")
     doc = metrics_document(
         evaluations, protocol=req.protocol, split=req.split, mode=req.mode,
         created=_dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"), git_commit=git_commit(),
-        extra={"notes": notes, "skipped": skipped, "frames": sum(len(c) - 1 for c in clips),
+        extra={"notes": notes, "skipped": skipped, "precision": "bf16" if req.bf16 else "fp32", "frames": sum(len(c) - 1 for c in clips),
                "timings_s": {n: {k: sum(ev.timings.get(k, 0.0) for ev in evs) for k in ("inference", "physics")}
                              for n, evs in evaluations.items()}},
     )  # fmt: skip
@@ -216,7 +232,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         protocol=args.protocol, split=args.split, mode=args.mode, weights=_weights(args.weights),
         clips=args.clips, max_frames=args.max_frames, physics=not args.no_physics, joint_sets=args.joint_sets,
         videos=args.videos, data_dir=args.data_dir, splits_dir=args.splits_dir, body_model=args.body_model,
-        paper_mode=not args.true_shape, device=args.device, progress=not args.quiet,
+        paper_mode=not args.true_shape, device=args.device, bf16=args.bf16, progress=not args.quiet,
     )  # fmt: skip
     _print_outcome(run_evaluation(req))
     return 0
@@ -290,6 +306,9 @@ def register(subparsers: Any) -> None:
     p.add_argument("--joint-sets", choices=("jlm", "agrol"), default="jlm", help="upper/lower body joint sets")
     p.add_argument("--videos", type=int, default=3, metavar="K", help="render the K worst clips (0: none)")
     p.add_argument("--device", default="cpu")
+    p.add_argument("--bf16", action="store_true",
+                   help="run the built-in learned trackers under bf16 autocast: faster on CPUs with AVX512-BF16 "
+                        "or AMX and on GPUs; figures differ slightly from the fp32 default")  # fmt: skip
     _common(p)
     p.set_defaults(func=_cmd_evaluate)
 
