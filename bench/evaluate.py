@@ -2,7 +2,9 @@
 wall seconds and frames per second per tracker, physics replay included.
 
 ``python -m bench evaluate``; ``python -m bench.evaluate --max-frames 300`` for a quick run (``--tracker``
-and ``--weights NAME=PATH`` pick other trackers or weight files; ``--modes batched`` one mode).
+and ``--weights NAME=PATH`` pick other trackers or weight files; ``--modes batched`` one mode; ``--bf16``
+adds a batched run with the learned trackers under bf16 autocast, ``evaluate --bf16``, and how far its
+MPJPE is from fp32's).
 """
 
 from __future__ import annotations
@@ -19,13 +21,13 @@ from jlm_env.evaluation.results import GROUND_TRUTH
 
 
 def measure(mode: str, max_frames: int | None = None, trackers: Sequence[str] = BUILTIN_TRACKERS,
-            weights: dict[str, str] | None = None) -> dict[str, object]:  # fmt: skip
+            weights: dict[str, str] | None = None, bf16: bool = False) -> dict[str, object]:  # fmt: skip
     """One fresh evaluation run (no videos) in ``mode``; per-tracker inference/physics seconds."""
     with tempfile.TemporaryDirectory(prefix=f"bench-evaluate-{mode}-") as tmp:
         t0 = time.perf_counter()
         out = run_evaluation(EvaluationRequest(trackers=trackers, out=Path(tmp) / "run", mode=mode,
                                                max_frames=max_frames, videos=0, skip_missing_weights=True,
-                                               weights=dict(weights or {}), progress=True))  # fmt: skip
+                                               weights=dict(weights or {}), bf16=bf16, progress=True))  # fmt: skip
         wall = time.perf_counter() - t0
     frames = int(out.doc["frames"])
     per_tracker = {}
@@ -42,11 +44,18 @@ def measure(mode: str, max_frames: int | None = None, trackers: Sequence[str] = 
 
 
 def main(max_frames: int | None = None, trackers: Sequence[str] = BUILTIN_TRACKERS,
-         weights: dict[str, str] | None = None, modes: Sequence[str] = ("batched", "streaming")) -> None:  # fmt: skip
+         weights: dict[str, str] | None = None, modes: Sequence[str] = ("batched", "streaming"),
+         bf16: bool = False) -> None:  # fmt: skip
     results: dict[str, object] = {mode: measure(mode, max_frames, trackers, weights) for mode in modes}
     if set(modes) == {"batched", "streaming"}:
         b, s = results["batched"]["trackers"], results["streaming"]["trackers"]  # type: ignore[index]
         results["modes_agree_MPJPE"] = all(abs(b[n]["MPJPE_cm"] - s[n]["MPJPE_cm"]) < 1e-3 for n in b)
+    if bf16:
+        results["batched_bf16"] = bb = measure("batched", max_frames, trackers, weights, bf16=True)
+        if "batched" in results:
+            b = results["batched"]["trackers"]  # type: ignore[index]
+            results["bf16_minus_fp32_MPJPE_cm"] = {n: round(v["MPJPE_cm"] - b[n]["MPJPE_cm"], 4)
+                                                  for n, v in bb["trackers"].items() if n in b}  # type: ignore[union-attr]
     if weights:
         results["weights"] = dict(weights)
     write_result("evaluate" if max_frames is None else f"evaluate-max{max_frames}", results)
@@ -60,5 +69,6 @@ if __name__ == "__main__":
     ap.add_argument("--tracker", action="append", default=None)
     ap.add_argument("--weights", action="append", default=[], metavar="NAME=PATH")
     ap.add_argument("--modes", nargs="+", choices=("batched", "streaming"), default=["batched", "streaming"])
+    ap.add_argument("--bf16", action="store_true", help="also a batched run under bf16 autocast")
     a = ap.parse_args()
-    main(a.max_frames, a.tracker or BUILTIN_TRACKERS, _weights(a.weights), a.modes)
+    main(a.max_frames, a.tracker or BUILTIN_TRACKERS, _weights(a.weights), a.modes, a.bf16)
