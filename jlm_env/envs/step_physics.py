@@ -64,7 +64,7 @@ class StepPhysics:
     def _views(self) -> list[np.ndarray]:
         """Views into MjData's qpos, one per joint quaternion (SMPL order)."""
         qpos = self.replayer.data.qpos
-        return [qpos[int(c) : int(c) + 4] for c in self.replayer._quat_cols.reshape(-1, 4)[:, 0]]
+        return [qpos[int(c) : int(c) + 4] for c in self.replayer.quat_columns.reshape(-1, 4)[:, 0]]
 
     def begin(self, num_frames: int, floor_height: float) -> None:
         r = self.replayer
@@ -106,8 +106,9 @@ class StepPhysics:
         quaternion may differ from the batched one in sign only (the same rotation)."""
         r = self.replayer
         qpos = r.data.qpos
-        qpos[r._root_pos_cols] = trans
-        qpos[r._root_pos_cols[2]] -= self._floor
+        cols = r.root_position_columns
+        qpos[cols] = trans
+        qpos[cols[2]] -= self._floor
         flat = np.ascontiguousarray(local, dtype=np.float64).reshape(len(local), 9)
         for view, mat in zip(self._quat_views, flat):
             mujoco.mju_mat2Quat(view, mat)

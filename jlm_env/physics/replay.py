@@ -159,6 +159,16 @@ class Replayer:
         self._refresh_shapes()
 
     @property
+    def quat_columns(self) -> np.ndarray:
+        """(88,) qpos columns of the 22 joint quaternions (root first, then SMPL order), 4 per joint."""
+        return self._quat_cols
+
+    @property
+    def root_position_columns(self) -> np.ndarray:
+        """(3,) qpos columns of the root (pelvis) position."""
+        return self._root_pos_cols
+
+    @property
     def residual_solver(self) -> ResidualSolver:
         """The root-residual physics on this replayer's model (built on first use)."""
         if self._residual is None:
