@@ -32,7 +32,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from jlm_env.rotations import (matrix_to_rot6d_torch, quat_to_matrix_torch, rot6d_to_matrix_raw_torch,
+from jlm_env.rotations import (Y_UP_TO_Z_UP, matrix_to_rot6d_torch, quat_to_matrix_torch, rot6d_to_matrix_raw_torch,
                                rot6d_to_matrix_torch)  # fmt: skip
 from jlm_env.signals import SIGNAL_DIM
 from jlm_env.skeleton import HEAD, NUM_JOINTS, PARENTS, TRACKED, Skeleton, forward_kinematics_torch
@@ -62,13 +62,14 @@ class AvatarJLMConfig:
     fill: float = 0.01  # value of the non-tracked joints in the 396 input and of masked tokens
     replace_tracked: bool = True  # stage 1: tracked positions/rotations replaced by the input's
     temporal_after_first_spatial: bool = False  # True: the first spatial layer is per-frame (cacheable)
+    rest_pose_init: bool = False  # True: both pose regressors start near the rest pose (see rest_pose_init)
 
 
 CONFIGS: dict[str, AvatarJLMConfig] = {
     "paper": AvatarJLMConfig(),
     "small": AvatarJLMConfig(static_dim=256, regressor_dim=256, token_dim=48, nhead=2, ff_dim=96,
                              num_blocks=2, head_dim=256, body="neutral", rot6d="gram_schmidt",
-                             temporal_after_first_spatial=True),  # fmt: skip
+                             temporal_after_first_spatial=True, rest_pose_init=True),  # fmt: skip
 }
 
 
@@ -203,6 +204,19 @@ class MotionNet(nn.Module):
                                              nn.Linear(c.head_dim, POSE_DIM))  # fmt: skip
 
 
+def rest_pose_init(layer: nn.Linear, weight_scale: float = 0.1) -> None:
+    """Make a pose regressor's last layer start near the rest pose: bias = every local rotation at identity
+    and the root upright (``Y_UP_TO_Z_UP``), weights scaled down. Not in the released code (``paper`` keeps
+    PyTorch's default initialisation): with AvatarJLM's loss weights, positions and velocities outweigh
+    rotations about 25:1, and a small model trained from random 6D outputs settles in 180-degree twists of
+    Spine2/Spine3 and the collars that forward kinematics cannot see (positions fine, rotations wrong)."""
+    rest = torch.eye(3).expand(NUM_JOINTS, 3, 3).clone()
+    rest[0] = torch.as_tensor(Y_UP_TO_Z_UP, dtype=torch.float32)
+    with torch.no_grad():
+        layer.weight.mul_(weight_scale)
+        layer.bias.copy_(matrix_to_rot6d_torch(rest).reshape(-1))
+
+
 # ---------------------------------------------------------------------------------------- the model
 
 
@@ -229,6 +243,9 @@ class AvatarJLM(nn.Module):
         self.motion_net = MotionNet(c)
         offsets = torch.tensor(Skeleton.smpl(c.body).offsets, dtype=torch.float32)
         self.register_buffer("offsets", offsets, persistent=False)  # not in the released state dict
+        if c.rest_pose_init:
+            rest_pose_init(self.joint_regressor.regressor[-1])
+            rest_pose_init(self.motion_net.param_regressor[-1])
 
     # ---- stage 1 and tokens: one frame at a time
 

@@ -10,7 +10,7 @@ import pytest
 import roma
 import torch
 
-from jlm_env.rotations import axis_angle_to_matrix, rot6d_to_matrix_raw_torch
+from jlm_env.rotations import Y_UP_TO_Z_UP, axis_angle_to_matrix, rot6d_to_matrix_raw_torch, rot6d_to_matrix_torch
 from jlm_env.signals import expand_to_full, sparse_signal
 from jlm_env.skeleton import HEAD, TRACKED, forward_kinematics_torch
 from policies.base import ModelTracker
@@ -207,6 +207,26 @@ def test_stage1_replaces_tracked_joints() -> None:
     got = out["stage1_positions"][0, :, list(TRACKED)].numpy()
     assert np.allclose(got, expected, atol=1e-6)
     assert out["pose"].shape == (1, 3, 132) and out["stage1_pose"].shape == (1, 3, 132)
+
+
+def _angles_from_rest(pose: torch.Tensor) -> np.ndarray:
+    """Degrees between each local rotation of (..., 132) poses and the identity (root excluded)."""
+    R = rot6d_to_matrix_torch(pose.reshape(-1, 22, 6))[:, 1:]
+    cos = (R.diagonal(dim1=-2, dim2=-1).sum(-1) - 1) / 2
+    return np.degrees(np.arccos(np.clip(cos.numpy(), -1, 1)))
+
+
+def test_small_starts_at_the_rest_pose_and_paper_keeps_the_released_init() -> None:
+    torch.manual_seed(0)
+    x = torch.from_numpy(signals(8))[None]
+    small, paper_like = from_config("small").eval(), from_config("small", rest_pose_init=False).eval()
+    with torch.no_grad():
+        out, plain = small(x), paper_like(x)
+    assert _angles_from_rest(out["pose"]).max() < 15 and _angles_from_rest(out["stage1_pose"]).max() < 15
+    R0 = rot6d_to_matrix_torch(out["pose"][0, :, :6]).numpy()
+    assert np.allclose(R0, Y_UP_TO_Z_UP, atol=0.1)  # the root starts upright
+    assert _angles_from_rest(plain["pose"]).mean() > 30  # PyTorch's default init: far from any pose
+    assert named_config("small").rest_pose_init and not named_config("paper").rest_pose_init
 
 
 def test_small_streaming_equals_batched_and_forward() -> None:
