@@ -4,7 +4,7 @@
 
 1. a built-in name: ``tpose``, ``avatarposer``, ``agrol-mlp``, ``jlm``, or ``jlm:<config>`` (``jlm:paper``,
    ``jlm:small``). Learned ones load ``weights`` or, by default, the shipped file
-   ``policies/weights/<spec with ':' as '-'>.pt`` (``jlm`` alone: ``jlm.pt``, else ``jlm-small.pt``);
+   ``policies/weights/<spec with ':' as '-'>.pt`` (``jlm`` and ``jlm:small``: ``jlm.pt`` or ``jlm-small.pt``, whichever exists);
 2. an entry point of group ``jlm_env.trackers`` (``[project.entry-points."jlm_env.trackers"]`` in a
    plugin's pyproject): it names a :class:`~policies.base.Tracker` subclass or a factory returning one;
 3. ``package.module:Name``, the same kind of object imported directly.
@@ -106,9 +106,12 @@ def build_model(spec: str, **overrides: Any) -> nn.Module:
 
 
 def default_weights_path(spec: str) -> Path:
-    """Where the shipped weights of a built-in learned tracker live (the file may not exist)."""
-    if spec == "jlm" and not (WEIGHTS_DIR / "jlm.pt").exists():
-        return WEIGHTS_DIR / "jlm-small.pt"
+    """Where the shipped weights of a built-in learned tracker live (the file may not exist). ``jlm`` and
+    ``jlm:small`` share the shipped small file: ``jlm.pt``, or ``jlm-small.pt`` when only that one exists."""
+    if spec in ("jlm", "jlm:small"):
+        main, small = WEIGHTS_DIR / "jlm.pt", WEIGHTS_DIR / "jlm-small.pt"
+        first, second = (main, small) if spec == "jlm" else (small, main)
+        return first if first.exists() or not second.exists() else second
     return WEIGHTS_DIR / f"{spec.replace(':', '-')}.pt"
 
 

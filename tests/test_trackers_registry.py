@@ -52,6 +52,8 @@ def test_missing_weights_say_how_to_get_them(no_shipped_weights: Path) -> None:
         make_tracker("avatarposer")
     with pytest.raises(FileNotFoundError, match="jlm-small.pt"):
         make_tracker("jlm:small")
+    with pytest.raises(FileNotFoundError, match="jlm.pt"):
+        make_tracker("jlm")
 
 
 def test_shipped_weights_are_found_by_name(no_shipped_weights: Path) -> None:
@@ -66,6 +68,8 @@ def test_shipped_weights_are_found_by_name(no_shipped_weights: Path) -> None:
         make_tracker("jlm:paper", weights=str(no_shipped_weights / "other.pt"))
     s = signals(6)
     expected = JLMTracker(model.eval(), window=41).predict(s)
+    assert np.allclose(make_tracker("jlm:small").predict(s), expected, atol=1e-6)
+    (no_shipped_weights / "jlm-small.pt").rename(no_shipped_weights / "jlm.pt")  # the shipped layout
     assert np.allclose(make_tracker("jlm:small").predict(s), expected, atol=1e-6)
 
 
