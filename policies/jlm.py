@@ -16,7 +16,8 @@ shapes of the released checkpoints, ``{"params": state_dict}`` loads with no mis
 the released 6D conversions); ``small`` is a CPU-real-time size. Parts 1-3 depend on one frame only, so the
 streaming tracker (``policies.streaming``) computes them once per frame; ``small`` also moves the temporal
 embedding after the first spatial layer so that this layer is per-frame work too (cached); ``paper`` adds
-both embeddings before the first layer, as released.
+both embeddings before the first layer, as released. ``small`` also starts both pose regressors at the rest
+pose (:func:`rest_pose_init`); ``paper`` keeps PyTorch's default initialisation.
 
 Under a bf16 autocast only the encoder (step 4) runs in bf16; the per-frame parts and the head stay fp32.
 
