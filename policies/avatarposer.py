@@ -60,7 +60,7 @@ class AvatarPoser(nn.Module):
 
     def encode_last(self, h: torch.Tensor) -> torch.Tensor:
         """(B, W, D) embedded window -> (B, D) encoder output at its last frame. Outside training the last
-        layer computes that one position only (the same numbers, a third less work); training runs the
+        layer computes that one position only (the same numbers, about a fifth less work); training runs the
         stock layers so that dropout draws stay those of ``nn.TransformerEncoder``."""
         if self.training:
             return self.transformer_encoder(h)[:, -1]
