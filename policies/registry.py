@@ -4,7 +4,8 @@
 
 1. a built-in name: ``tpose``, ``avatarposer``, ``agrol-mlp``, ``jlm``, or ``jlm:<config>`` (``jlm:paper``,
    ``jlm:small``). Learned ones load ``weights`` or, by default, the shipped file
-   ``policies/weights/<spec with ':' as '-'>.pt`` (``jlm`` and ``jlm:small``: ``jlm.pt`` or ``jlm-small.pt``, whichever exists);
+   ``policies/weights/<spec with ':' as '-'>.pt`` (``jlm`` and ``jlm:small``: ``jlm.pt`` or ``jlm-small.pt``,
+   whichever exists);
 2. an entry point of group ``jlm_env.trackers`` (``[project.entry-points."jlm_env.trackers"]`` in a
    plugin's pyproject): it names a :class:`~policies.base.Tracker` subclass or a factory returning one;
 3. ``package.module:Name``, the same kind of object imported directly.
