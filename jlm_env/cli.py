@@ -5,13 +5,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import os
 import sys
-
-# MuJoCo picks its OpenGL backend from MUJOCO_GL when it is first imported (the sub-commands import it):
-# without a display, offscreen rendering (`jlm-env render`, evaluation videos) needs EGL, not GLFW.
-if not os.environ.get("DISPLAY"):
-    os.environ.setdefault("MUJOCO_GL", "egl")
 
 #: sub-command module -> the function that adds its parsers.
 SUBCOMMANDS: tuple[str, ...] = (

@@ -6,9 +6,9 @@ prediction is drawn with ``geom_rgba`` set per step to the paper's error colour
 ``(1 - e) (204, 204, 204) + e (255, 0, 0)`` (e = joint error in metres clipped to [0, 1]); the ghost's
 geoms are then added to the same scene (``mjv_addGeoms``, dynamic geoms only) with a translucent colour.
 Offscreen rendering needs an OpenGL backend; MuJoCo picks it from ``MUJOCO_GL`` when it is first imported.
-Without a display (no ``$DISPLAY``) this module defaults ``MUJOCO_GL`` to ``egl`` before importing MuJoCo;
-if MuJoCo was already imported with the GLFW default, :class:`BodyRenderer` says so instead of failing
-inside GLFW.
+Without a display (no ``$DISPLAY``) the package's ``__init__`` defaults ``MUJOCO_GL`` to ``egl`` before this
+module imports MuJoCo; if MuJoCo was already imported with the GLFW default, :class:`BodyRenderer` says so
+instead of failing inside GLFW.
 
 :meth:`BodyRenderer.draw` draws the prediction over the ghost (or the ghost alone);
 :meth:`BodyRenderer.draw_ground_truth` draws the ground truth alone as an opaque body in the ghost's colour
@@ -21,11 +21,8 @@ import os
 import sys
 from typing import Any
 
-if not os.environ.get("DISPLAY"):  # headless: EGL instead of GLFW (only effective before mujoco's import)
-    os.environ.setdefault("MUJOCO_GL", "egl")
-
-import mujoco  # noqa: E402
-import numpy as np  # noqa: E402
+import mujoco
+import numpy as np
 
 from jlm_env.skeleton import JOINT_NAMES
 

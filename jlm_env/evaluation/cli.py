@@ -196,7 +196,8 @@ def run_evaluation(req: EvaluationRequest) -> EvaluationOutcome:
     doc = metrics_document(
         evaluations, protocol=req.protocol, split=req.split, mode=req.mode,
         created=_dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"), git_commit=git_commit(),
-        extra={"notes": notes, "skipped": skipped, "precision": "bf16" if req.bf16 else "fp32", "frames": sum(len(c) - 1 for c in clips),
+        extra={"notes": notes, "skipped": skipped, "precision": "bf16" if req.bf16 else "fp32",
+               "frames": sum(len(c) - 1 for c in clips),
                "timings_s": {n: {k: sum(ev.timings.get(k, 0.0) for ev in evs) for k in ("inference", "physics")}
                              for n, evs in evaluations.items()}},
     )  # fmt: skip

@@ -16,6 +16,7 @@ import numpy as np
 
 from jlm_env.metrics.kinematic import CM
 
+
 def worst_window(per_frame_error: np.ndarray, length: int) -> slice:
     """The ``length``-frame window with the highest mean error (the whole clip if shorter)."""
     err = np.asarray(per_frame_error, dtype=np.float64)
