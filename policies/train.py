@@ -476,14 +476,18 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
             p.add_argument(flag, type=type(default), default=default, help=helps.get(f.name, f"default {default}"))
     p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt if it exists")
     p.add_argument("--export", default="", help="also copy the best weights to this path (policies/weights/x.pt)")
-    p.add_argument("--export-dtype", default="float16", help="dtype of the exported tensors (float16 | float32)")
+    p.add_argument("--export-dtype", default="float16", choices=EXPORT_DTYPES, help="dtype of the exported tensors")
+
+
+#: Tensor dtypes a weight file can be exported with (``export_weights``, ``--export-dtype``, ``train-export``).
+EXPORT_DTYPES = ("float16", "bfloat16", "float32")
 
 
 def export_weights(src: str | Path, dst: str | Path, dtype: str = "float16") -> Path:
     """Copy a weight file, its floating-point tensors stored as ``dtype`` (float16 halves the size of the
     shipped files; models load them into float32 parameters). Written atomically."""
-    if dtype not in ("float16", "bfloat16", "float32"):
-        raise ValueError(f"export dtype must be float16, bfloat16 or float32, got {dtype!r}")
+    if dtype not in EXPORT_DTYPES:
+        raise ValueError(f"export dtype must be one of {', '.join(EXPORT_DTYPES)}, got {dtype!r}")
     ck = torch.load(src, map_location="cpu", weights_only=True)
     if "state_dict" not in ck:
         raise ValueError(f"{src}: not a weight file of policies.base.save_weights")
@@ -574,7 +578,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     e = subparsers.add_parser("train-export", help="copy a run's weight file for shipping (float16 tensors)")
     e.add_argument("src", help="RUN/best.pt or RUN/last.pt")
     e.add_argument("dst", help="destination, e.g. policies/weights/jlm.pt")
-    e.add_argument("--dtype", default="float16", help="float16 | bfloat16 | float32")
+    e.add_argument("--dtype", default="float16", choices=EXPORT_DTYPES, help="dtype of the stored tensors")
     e.set_defaults(func=run_export_cli)
     c = subparsers.add_parser("train-curves", help="plot train loss and validation MPJPE of training runs")
     c.add_argument("runs", nargs="+", help="LABEL=RUN_FOLDER (a folder written by jlm-env train)")
