@@ -64,6 +64,7 @@ class TrainConfig:
     lr_gamma: float = 0.1
     window: int = 0  # 0 = the model's own window
     dropout: float = -1.0  # < 0 = the model's own (0.1 for avatarposer and jlm); agrol-mlp has none
+    model_options: str = ""  # other model-config fields, "token_dim=32,ff_dim=64" (stored in the weights)
     seed: int = 0
     bf16: bool = False
     grad_clip: float = 0.0  # 0 = off (the released configs do not clip)
@@ -100,9 +101,37 @@ class TrainConfig:
         return f"jlm:{self.config}" if self.tracker == "jlm" else self.tracker
 
 
+def parse_model_options(text: str, config_class: type) -> dict[str, Any]:
+    """``"token_dim=32,ff_dim=64"`` -> ``{"token_dim": 32, "ff_dim": 64}``, each value converted to the type
+    of that field of ``config_class`` (a dataclass); an unknown field or a bad value is a clear error."""
+    types = {f.name: type(f.default) for f in fields(config_class)}
+    out: dict[str, Any] = {}
+    for item in filter(None, (t.strip() for t in text.split(","))):
+        key, sep, value = item.partition("=")
+        key = key.strip()
+        if not sep or key not in types:
+            raise ValueError(f"--model-options: expected FIELD=VALUE with FIELD one of {sorted(types)}, got {item!r}")
+        kind = types[key]
+        try:
+            if kind is bool:
+                if value.strip().lower() not in ("true", "false", "1", "0"):
+                    raise ValueError(value)
+                out[key] = value.strip().lower() in ("true", "1")
+            else:
+                out[key] = kind(value.strip())
+        except ValueError:
+            raise ValueError(f"--model-options: {key} takes a {kind.__name__}, got {value!r}") from None
+    return out
+
+
 def model_overrides(cfg: TrainConfig) -> dict[str, Any]:
-    """The model-config fields a run replaces (window, dropout), checked against the tracker."""
-    out: dict[str, Any] = {"window": cfg.window} if cfg.window else {}
+    """The model-config fields a run replaces (``--model-options``, window, dropout), checked against the
+    tracker."""
+    from policies.registry import model_class
+
+    out = parse_model_options(cfg.model_options, model_class(cfg.model_spec).config_class)
+    if cfg.window:
+        out["window"] = cfg.window
     if cfg.dropout >= 0:
         if cfg.tracker == "agrol-mlp":
             raise ValueError("--dropout: agrol-mlp has no dropout layers")
@@ -458,6 +487,8 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
         "lr_decay_at": "fraction of the steps after which the LR drops by --lr-gamma",
         "window": "window frames (0 = the model's)", "val_every": "validate every N steps (0 = at the end only)",
         "dropout": "dropout of the transformer layers (< 0 = the model's)",
+        "model_options": "other fields of the model's configuration, e.g. token_dim=32,ff_dim=64 (jlm) "
+                         "(stored in the weight file)",
         "val_clips": "test clips for interval validation (0 = all)",
         "val_frames": "frames per validation clip (0 = all)", "workers": "DataLoader worker processes",
         "threads": "torch threads (0 = default)", "max_minutes": "wall-clock budget for training (0 = none)",
@@ -506,6 +537,7 @@ def run_cli(args: argparse.Namespace) -> int:
     kw = {f.name: getattr(args, f.name) for f in fields(TrainConfig)}
     try:
         cfg = TrainConfig(**kw)
+        model_overrides(cfg)  # a bad --model-options / --dropout fails here, before any data is read
     except ValueError as err:
         print(f"jlm-env train: {err}", file=sys.stderr)
         return 2

@@ -14,7 +14,8 @@ import torch.multiprocessing as mp
 
 from jlm_env.cli import build_parser
 from policies.registry import make_tracker
-from policies.train import TrainConfig, train
+from policies.jlm import AvatarJLMConfig
+from policies.train import TrainConfig, parse_model_options, train
 from tests.conftest import make_synthetic_clip
 
 torch.set_num_threads(1)
@@ -80,6 +81,25 @@ def test_dropout_option_reaches_the_model_and_is_checked(tmp_path: Path) -> None
         TrainConfig(dropout=1.0)
     with pytest.raises(ValueError, match="agrol-mlp has no dropout"):
         train(_cfg(tmp_path / "a", tracker="agrol-mlp", dropout=0.2), clips, clips[:1], progress=False)
+
+
+def test_model_options_reach_the_weight_file_and_bad_ones_are_named(tmp_path: Path) -> None:
+    clips = _clips()
+    cfg = _cfg(tmp_path / "j", tracker="jlm", steps=1, model_options="token_dim=16, ff_dim=32,nhead=2")
+    train(cfg, clips, clips[:1], progress=False)
+    ck = torch.load(tmp_path / "j" / "last.pt", weights_only=True)
+    assert (ck["config"]["token_dim"], ck["config"]["ff_dim"], ck["config"]["nhead"]) == (16, 32, 2)
+    assert ck["config"]["window"] == 8  # --window still applies
+    tracker = make_tracker("jlm", weights=tmp_path / "j" / "last.pt")
+    assert tracker.model.motion_net.joint_position_embed.shape[-1] == 16
+    assert parse_model_options("rest_pose_init=false,fill=0.5", AvatarJLMConfig) == {
+        "rest_pose_init": False, "fill": 0.5}  # fmt: skip
+    for bad, match in [("token_dim", "FIELD=VALUE"), ("widths=3", "FIELD=VALUE"), ("token_dim=wide", "takes a int"),
+                       ("rest_pose_init=maybe", "takes a bool")]:  # fmt: skip
+        with pytest.raises(ValueError, match=match):
+            parse_model_options(bad, AvatarJLMConfig)
+    args = build_parser().parse_args(["train", "--tracker", "avatarposer", "--model-options", "token_dim=3"])
+    assert args.func(args) == 2  # avatarposer's config has no token_dim: refused before any data is read
 
 
 def test_lr_schedule_drops_tenfold_at_sixty_percent(tmp_path: Path) -> None:
