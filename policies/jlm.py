@@ -68,8 +68,10 @@ class AvatarJLMConfig:
 
 CONFIGS: dict[str, AvatarJLMConfig] = {
     "paper": AvatarJLMConfig(),
-    "small": AvatarJLMConfig(static_dim=256, regressor_dim=256, token_dim=48, nhead=2, ff_dim=96,
-                             num_blocks=2, head_dim=256, body="neutral", rot6d="gram_schmidt",
+    # small: within 5 ms per streamed frame on one CPU core (``python -m bench trackers``): 32-wide tokens,
+    # two blocks, a 21-frame (0.35 s at 60 fps) window, the first spatial layer cached per frame.
+    "small": AvatarJLMConfig(static_dim=256, regressor_dim=256, token_dim=32, nhead=2, ff_dim=64,
+                             num_blocks=2, head_dim=256, window=21, body="neutral", rot6d="gram_schmidt",
                              temporal_after_first_spatial=True, rest_pose_init=True),  # fmt: skip
 }
 

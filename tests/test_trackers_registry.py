@@ -151,7 +151,7 @@ def test_installed_entry_points_load() -> None:
 
 
 def test_build_model_checks_overrides() -> None:
-    assert build_model("jlm").config.token_dim == 48  # plain "jlm" builds the small configuration
+    assert build_model("jlm").config.token_dim == 32  # plain "jlm" builds the small configuration
     with pytest.raises(ValueError, match="unknown config fields"):
         build_model("avatarposer", colour=1)
     with pytest.raises(ValueError, match="no named configurations"):
