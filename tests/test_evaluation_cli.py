@@ -84,7 +84,13 @@ def test_evaluate_command_end_to_end(shared_data, tmp_path, capsys):
     assert row["MPJPE"] > 5 and gt["MPJPE"] == 0 and gt["Jitter"] > 0
     assert {"Penetration", "ContactF1", "Residual%BW"} <= set(row) and doc["units"]["Penetration"] == "cm"
     assert (out / "clips" / "tpose" / "01_05.json").exists() and (out / "per_clip.csv").exists()
-    assert (out / "videos" / "01_05_tpose.mp4").stat().st_size > 0 and (out / "report.html").exists()
+    mp4, source = out / "videos" / "01_05_tpose.mp4", out / "videos" / "01_05_tpose.source"
+    assert mp4.stat().st_size > 0 and source.read_text() == "tpose" and (out / "report.html").exists()
+    # Videos are reused for the same tracker fingerprint and rendered again for another (retrained weights).
+    mp4.write_bytes(b"")
+    assert main(argv) == 0 and mp4.stat().st_size == 0
+    source.write_text("tpose@sha256:older-weights")
+    assert main(argv) == 0 and mp4.stat().st_size > 0 and source.read_text() == "tpose"
     # Resuming with another mode in the same folder is refused rather than mixing numbers.
     with pytest.raises(RunConfigMismatch):
         main(argv[:-1] + ["--quiet", "--mode", "streaming"])

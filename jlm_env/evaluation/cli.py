@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
 
+from jlm_env.io_utils import atomic_write_text
 from jlm_env.motion import MotionClip
 
 BUILTIN_TRACKERS: tuple[str, ...] = ("tpose", "avatarposer", "agrol-mlp", "jlm")
@@ -129,7 +130,9 @@ def build_trackers(specs: Sequence[str], weights: dict[str, str], device: str,
 
 def render_worst(root: Path, trackers: dict[str, Any], clips: Sequence[MotionClip], doc: dict[str, Any],
                  evaluations: dict[str, list[Any]], k: int, progress: bool) -> list[Any]:  # fmt: skip
-    """MP4 + GIF of the ``k`` clips where the best tracker (by MPJPE) does worst; existing files are kept."""
+    """MP4 + GIF of the ``k`` clips where the best tracker (by MPJPE) does worst. Existing files are kept
+    when the ``.source`` file beside them names the same tracker fingerprint (the same weights), else they
+    are rendered again, so that a retrained tracker's videos are not stale."""
     from tqdm.auto import tqdm
 
     from jlm_env.evaluation import harness, video
@@ -145,12 +148,14 @@ def render_worst(root: Path, trackers: dict[str, Any], clips: Sequence[MotionCli
     for ev in tqdm(worst, desc="videos", unit="clip", disable=not progress):
         clip = by_id[ev.clip_id]
         stem = f"videos/{safe_name(ev.clip_id)}_{safe_name(best)}"
-        mp4, gif = root / f"{stem}.mp4", root / f"{stem}.gif"
-        if not (mp4.exists() and gif.exists()):
+        mp4, gif, source = root / f"{stem}.mp4", root / f"{stem}.gif", root / f"{stem}.source"
+        made_by = ev.fingerprint or best
+        if not (mp4.exists() and gif.exists() and source.exists() and source.read_text() == made_by):
             motion, _ = harness.tracker_motion(trackers[best], clip, "batched")
             video.render_comparison(harness.target_frames(clip), motion, harness.floor_of(clip), clip.fps,
                                     mp4, gif, title=clip.clip_id,
                                     pred_name=best)  # fmt: skip
+            atomic_write_text(source, made_by)
         out.append(ClipVideo(ev.clip_id, best, f"{stem}.mp4", f"{stem}.gif", ev.metrics["MPJPE"]))
     return out
 
