@@ -13,7 +13,13 @@ HERE = Path(__file__).resolve().parent
 
 
 def main(argv: list[str]) -> int:
-    names = argv or sorted(p.stem for p in HERE.glob("*.py") if p.stem not in {"__init__", "__main__", "common"})
+    known = sorted(p.stem for p in HERE.glob("*.py") if p.stem not in {"__init__", "__main__", "common"})
+    names = argv or known
+    unknown = [n for n in names if n not in known]
+    if unknown:
+        print(f"python -m bench: unknown benchmark(s) {unknown}; known: {known}. A benchmark's own options go "
+              f"to its module, e.g. python -m bench.evaluate --bf16", file=sys.stderr)
+        return 2
     for name in names:
         print(f"== bench {name}", flush=True)
         importlib.import_module(f"bench.{name}").main()

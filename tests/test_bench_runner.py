@@ -1,0 +1,11 @@
+"""The benchmark runner: unknown names (e.g. an option meant for one benchmark) are a clear error."""
+
+from __future__ import annotations
+
+from bench.__main__ import main
+
+
+def test_unknown_benchmark_is_refused_with_the_known_names(capsys) -> None:
+    assert main(["--bf16"]) == 2
+    err = capsys.readouterr().err
+    assert "'--bf16'" in err and "'evaluate'" in err and "python -m bench.evaluate --bf16" in err
