@@ -131,7 +131,7 @@ class ModelTracker(Tracker):
 
     Args:
         model: an ``nn.Module`` with ``output_frames`` ``"all"`` or ``"last"``; put in eval mode.
-        window: frames per window (41 for jlm/avatarposer, 196 for agrol-mlp).
+        window: frames per window (41 for avatarposer and jlm:paper, 21 for jlm:small, 196 for agrol-mlp).
         name: registry name, for reports.
         start: how windows begin before ``window`` frames exist: ``"grow"`` (shorter windows, the
             references' protocol; needs a model that takes any length) or ``"pad"`` (repeat the first frame;

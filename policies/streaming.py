@@ -20,9 +20,9 @@ from policies.jlm import AvatarJLM
 
 
 class JLMTracker(ModelTracker):
-    """Causal sliding-window AvatarJLM tracker with a per-frame cache (window 41 by default, growing windows
-    at the start as the released evaluation does). Keyword arguments as :class:`~policies.base.ModelTracker`
-    (``bf16=True`` runs the encoder under bf16 autocast)."""
+    """Causal sliding-window AvatarJLM tracker with a per-frame cache (the registry passes the model's window:
+    41 for ``paper``, 21 for ``small``; growing windows at the start as the released evaluation does). Keyword
+    arguments as :class:`~policies.base.ModelTracker` (``bf16=True`` runs the encoder under bf16 autocast)."""
 
     def __init__(self, model: AvatarJLM, window: int = 41, name: str = "jlm", start: str = "grow",
                  bf16: bool = False, batch_size: int = 32, frame_chunk: int = 512) -> None:  # fmt: skip

@@ -110,7 +110,8 @@ def parse_model_options(text: str, config_class: type) -> dict[str, Any]:
         key, sep, value = item.partition("=")
         key = key.strip()
         if not sep or key not in types:
-            raise ValueError(f"--model-options: expected FIELD=VALUE with FIELD one of {sorted(types)}, got {item!r}")
+            raise ValueError(f"--model-options: expected FIELD=VALUE with FIELD one of {sorted(types)}, "
+                             f"got {item!r}")
         kind = types[key]
         try:
             if kind is bool:

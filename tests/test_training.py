@@ -94,8 +94,8 @@ def test_model_options_reach_the_weight_file_and_bad_ones_are_named(tmp_path: Pa
     assert tracker.model.motion_net.joint_position_embed.shape[-1] == 16
     assert parse_model_options("rest_pose_init=false,fill=0.5", AvatarJLMConfig) == {
         "rest_pose_init": False, "fill": 0.5}  # fmt: skip
-    for bad, match in [("token_dim", "FIELD=VALUE"), ("widths=3", "FIELD=VALUE"), ("token_dim=wide", "takes a int"),
-                       ("rest_pose_init=maybe", "takes a bool")]:  # fmt: skip
+    for bad, match in [("token_dim", "FIELD=VALUE"), ("widths=3", "FIELD=VALUE"),
+                       ("token_dim=wide", "takes a int"), ("rest_pose_init=maybe", "takes a bool")]:
         with pytest.raises(ValueError, match=match):
             parse_model_options(bad, AvatarJLMConfig)
     args = build_parser().parse_args(["train", "--tracker", "avatarposer", "--model-options", "token_dim=3"])
