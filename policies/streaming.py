@@ -20,14 +20,15 @@ from policies.jlm import AvatarJLM
 
 
 class JLMTracker(ModelTracker):
-    """Causal sliding-window AvatarJLM tracker with a per-frame cache (the registry passes the model's window:
+    """Causal sliding-window AvatarJLM tracker with a per-frame cache (window: the model's own unless given,
     41 for ``paper``, 21 for ``small``; growing windows at the start as the released evaluation does). Keyword
     arguments as :class:`~policies.base.ModelTracker` (``bf16=True`` runs the encoder under bf16 autocast)."""
 
-    def __init__(self, model: AvatarJLM, window: int = 41, name: str = "jlm", start: str = "grow",
+    def __init__(self, model: AvatarJLM, window: int | None = None, name: str = "jlm", start: str = "grow",
                  bf16: bool = False, batch_size: int = 32, frame_chunk: int = 512) -> None:  # fmt: skip
         if not isinstance(model, AvatarJLM):
             raise TypeError(f"JLMTracker needs an AvatarJLM model, got {type(model).__name__}")
+        window = model.config.window if window is None else window
         if start != "grow":
             raise ValueError("JLMTracker: AvatarJLM takes windows of any length; only start='grow' is supported")
         if window > model.config.max_frames:

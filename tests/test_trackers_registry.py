@@ -67,7 +67,8 @@ def test_shipped_weights_are_found_by_name(no_shipped_weights: Path) -> None:
         save_weights(no_shipped_weights / "other.pt", model, "jlm:small")
         make_tracker("jlm:paper", weights=str(no_shipped_weights / "other.pt"))
     s = signals(6)
-    expected = JLMTracker(model.eval(), window=41).predict(s)
+    expected = JLMTracker(model.eval()).predict(s)
+    assert JLMTracker(model).window == model.config.window == 21  # the model's own window by default
     assert np.allclose(make_tracker("jlm:small").predict(s), expected, atol=1e-6)
     (no_shipped_weights / "jlm-small.pt").rename(no_shipped_weights / "jlm.pt")  # the shipped layout
     assert np.allclose(make_tracker("jlm:small").predict(s), expected, atol=1e-6)
