@@ -104,9 +104,12 @@ class MotionClip:
         """Frames ``index`` (a slice) as a new clip."""
         if not isinstance(index, slice):
             raise TypeError("MotionClip supports slicing only, e.g. clip[10:100]")
-        return replace(
+        part = replace(
             self, root_translation=self.root_translation[index], local_rotations=self.local_rotations[index],
             contacts=None if self.contacts is None else self.contacts[index], metadata=dict(self.metadata))  # fmt: skip
+        if self._fk is not None:  # FK is per frame: the slice of the cache is the slice's FK
+            part._fk = (self._fk[0][index], self._fk[1][index])
+        return part
 
     def with_(self, **changes: Any) -> "MotionClip":
         """A copy with some fields changed (cached FK dropped)."""

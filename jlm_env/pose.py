@@ -1,4 +1,4 @@
-"""Tracker output <-> body pose, and head alignment (conventions.md section 4).
+"""Tracker output <-> body pose, and head alignment (docs/conventions.md section 4).
 
 A tracker outputs 132 numbers per frame: the global root orientation in 6D, then the 21 local joint
 rotations (SMPL order 1..21) in 6D. Head alignment places the body so that its head joint lands exactly on

@@ -1,23 +1,26 @@
-"""Rotation conversions in numpy and torch: 6D, matrix, axis-angle, quaternion.
+"""Rotation conversions in numpy: 6D, matrix, axis-angle, quaternion.
 
-Conventions (see ``conventions.md`` section 2):
+Conventions (docs/conventions.md section 2):
 
 * 6D = the first two **columns** of the rotation matrix, ``[R[:, 0], R[:, 1]]``.
 * Quaternions are scalar-first ``(w, x, y, z)``, as MuJoCo stores them.
 * All functions take any number of leading batch dimensions.
 
-Numpy conversions between matrix, axis-angle and quaternion use scipy's ``Rotation``; torch ones use
-``roma``. Only the 6D maps, which neither library provides in this layout, are written here.
+Conversions between matrix, axis-angle and quaternion use scipy's ``Rotation``; only the 6D maps, which it
+does not provide in this layout, are written here. The torch twins live with the trackers
+(``policies.geometry``), so that the core needs no torch.
 """
 
 from __future__ import annotations
 
 import numpy as np
-import roma
-import torch
-from scipy.spatial.transform import Rotation
 
-# ----------------------------------------------------------------------------------------------- numpy
+def _rotation() -> type:
+    """scipy's ``Rotation``, imported on first use: it costs about 0.3 s, which commands that convert no
+    rotation (``jlm-env --help``) should not pay."""
+    from scipy.spatial.transform import Rotation
+
+    return Rotation
 
 
 def _flat(x: np.ndarray, tail: int) -> tuple[np.ndarray, tuple[int, ...]]:
@@ -60,31 +63,31 @@ def rot6d_to_matrix_raw(d6: np.ndarray) -> np.ndarray:
 
 def matrix_to_axis_angle(R: np.ndarray) -> np.ndarray:
     Rf, lead = _flat(np.asarray(R, dtype=np.float64), 2)
-    return Rotation.from_matrix(Rf).as_rotvec().reshape(lead + (3,))
+    return _rotation().from_matrix(Rf).as_rotvec().reshape(lead + (3,))
 
 
 def axis_angle_to_matrix(aa: np.ndarray) -> np.ndarray:
     af, lead = _flat(np.asarray(aa, dtype=np.float64), 1)
-    return Rotation.from_rotvec(af).as_matrix().reshape(lead + (3, 3))
+    return _rotation().from_rotvec(af).as_matrix().reshape(lead + (3, 3))
 
 
 def matrix_to_quat(R: np.ndarray) -> np.ndarray:
     """(..., 3, 3) -> (..., 4) scalar-first, w >= 0."""
     Rf, lead = _flat(np.asarray(R, dtype=np.float64), 2)
-    q = Rotation.from_matrix(Rf).as_quat(canonical=True, scalar_first=True)
+    q = _rotation().from_matrix(Rf).as_quat(canonical=True, scalar_first=True)
     return q.reshape(lead + (4,))
 
 
 def quat_to_matrix(q: np.ndarray) -> np.ndarray:
     """(..., 4) scalar-first -> (..., 3, 3); the quaternion is normalised first."""
     qf, lead = _flat(np.asarray(q, dtype=np.float64), 1)
-    return Rotation.from_quat(qf, scalar_first=True).as_matrix().reshape(lead + (3, 3))
+    return _rotation().from_quat(qf, scalar_first=True).as_matrix().reshape(lead + (3, 3))
 
 
 def euler_to_matrix(angles: np.ndarray, order: str, degrees: bool = True) -> np.ndarray:
     """Intrinsic Euler angles, e.g. ``order="ZYX"`` gives R = Rz(a) Ry(b) Rx(c) (BVH channel order)."""
     af, lead = _flat(np.asarray(angles, dtype=np.float64), 1)
-    return Rotation.from_euler(order.upper(), af, degrees=degrees).as_matrix().reshape(lead + (3, 3))
+    return _rotation().from_euler(order.upper(), af, degrees=degrees).as_matrix().reshape(lead + (3, 3))
 
 
 def rotation_between(u: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -104,53 +107,17 @@ def rotation_between(u: np.ndarray, v: np.ndarray) -> np.ndarray:
         helper = np.array([1.0, 0.0, 0.0]) if abs(u[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
         axis = np.cross(u, helper)
         axis /= np.linalg.norm(axis)
-        return Rotation.from_rotvec(np.pi * axis).as_matrix()
-    return Rotation.from_rotvec(axis / s * np.arctan2(s, c)).as_matrix()
+        return _rotation().from_rotvec(np.pi * axis).as_matrix()
+    return _rotation().from_rotvec(axis / s * np.arctan2(s, c)).as_matrix()
 
 
 def rot_x(deg: float) -> np.ndarray:
-    return Rotation.from_euler("x", deg, degrees=True).as_matrix()
+    return _rotation().from_euler("x", deg, degrees=True).as_matrix()
 
 
 def rot_z(deg: float) -> np.ndarray:
-    return Rotation.from_euler("z", deg, degrees=True).as_matrix()
+    return _rotation().from_euler("z", deg, degrees=True).as_matrix()
 
 
 #: Y-up (SMPL rest, BVH) to Z-up (AMASS, MuJoCo) world rotation, Rx(+90 deg).
 Y_UP_TO_Z_UP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
-
-# ----------------------------------------------------------------------------------------------- torch
-
-
-def matrix_to_rot6d_torch(R: torch.Tensor) -> torch.Tensor:
-    return torch.cat([R[..., :, 0], R[..., :, 1]], dim=-1)
-
-
-def rot6d_to_matrix_torch(d6: torch.Tensor) -> torch.Tensor:
-    """Gram-Schmidt (differentiable; roma's ``special_gramschmidt`` on the 3x2 column matrix)."""
-    m = torch.stack([d6[..., :3], d6[..., 3:6]], dim=-1)
-    return roma.special_gramschmidt(m)
-
-
-def rot6d_to_matrix_raw_torch(d6: torch.Tensor) -> torch.Tensor:
-    """``[c1, c2, c1 x c2]`` with no Gram-Schmidt, as the released AvatarJLM/AvatarPoser code does."""
-    c1, c2 = d6[..., :3], d6[..., 3:6]
-    return torch.stack([c1, c2, torch.cross(c1, c2, dim=-1)], dim=-1)
-
-
-def axis_angle_to_matrix_torch(aa: torch.Tensor) -> torch.Tensor:
-    return roma.rotvec_to_rotmat(aa)
-
-
-def matrix_to_axis_angle_torch(R: torch.Tensor) -> torch.Tensor:
-    return roma.rotmat_to_rotvec(R)
-
-
-def quat_to_matrix_torch(q: torch.Tensor) -> torch.Tensor:
-    """Scalar-first quaternion -> matrix (roma is scalar-last, so the order is swapped here)."""
-    return roma.unitquat_to_rotmat(torch.cat([q[..., 1:], q[..., :1]], dim=-1))
-
-
-def matrix_to_quat_torch(R: torch.Tensor) -> torch.Tensor:
-    q = roma.rotmat_to_unitquat(R)
-    return torch.cat([q[..., 3:], q[..., :3]], dim=-1)

@@ -1,6 +1,6 @@
 """Sparse tracking signals: the field's 54-number layout, AvatarJLM's 396 layout, and their inverse.
 
-54 layout (conventions.md section 3), block-major over head, left wrist, right wrist:
+54 layout (docs/conventions.md section 3), block-major over head, left wrist, right wrist:
     0:18  global 6D rotation              18:36  6D of R(t-1)^T R(t)
     36:45 global position (m)             45:54  p(t) - p(t-1) (m per frame)
 396 layout: the same four quantities for all 22 joints, joint-major (22, [rot6, rotvel6, pos3, vel3]).
@@ -48,12 +48,6 @@ def sparse_signal(glob_rot: np.ndarray, pos: np.ndarray, joints: tuple[int, ...]
     return out.astype(np.float32)
 
 
-def full_signal(glob_rot: np.ndarray, pos: np.ndarray) -> np.ndarray:
-    """(T, 22, 3, 3), (T, 22, 3) -> (T-1, 396) float32, joint-major (22, 18)."""
-    rot6, rotvel6, p, v = _parts(glob_rot, pos)
-    return np.concatenate([rot6, rotvel6, p, v], axis=-1).reshape(rot6.shape[0], -1).astype(np.float32)
-
-
 def expand_to_full(signal54: np.ndarray, fill: float = 0.01) -> np.ndarray:
     """(..., 54) -> (..., 396) with the tracked joints in place and every other joint set to ``fill``
     (what AvatarJLM feeds its first layer)."""
@@ -66,14 +60,6 @@ def expand_to_full(signal54: np.ndarray, fill: float = 0.01) -> np.ndarray:
         full[..., j, 12:15] = s[..., 36 + 3 * k : 36 + 3 * k + 3]
         full[..., j, 15:18] = s[..., 45 + 3 * k : 45 + 3 * k + 3]
     return full.reshape(lead + (FULL_SIGNAL_DIM,))
-
-
-def full_to_sparse(signal396: np.ndarray) -> np.ndarray:
-    """(..., 396) -> (..., 54): the tracked joints' parts in the AvatarPoser layout."""
-    f = signal396.reshape(signal396.shape[:-1] + (NUM_JOINTS, 18))[..., list(TRACKED), :]
-    lead = f.shape[:-2]
-    return np.concatenate([f[..., 0:6].reshape(lead + (-1,)), f[..., 6:12].reshape(lead + (-1,)),
-                           f[..., 12:15].reshape(lead + (-1,)), f[..., 15:18].reshape(lead + (-1,))], -1)  # fmt: skip
 
 
 @dataclass

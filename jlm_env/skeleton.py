@@ -2,7 +2,7 @@
 
 Frames: rest offsets are in the SMPL rest frame (Y-up, x left, z forward); a clip's world is Z-up and the
 Y-up -> Z-up turn lives in the root rotation, as in AMASS. Forward kinematics is one matrix product per
-joint over all frames at once (no Python loop over frames), in numpy and in (differentiable) torch.
+joint over all frames at once (no Python loop over frames); its torch twin is ``policies.geometry``.
 """
 
 from __future__ import annotations
@@ -10,7 +10,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-import torch
 
 from jlm_env import skeleton_tables
 
@@ -23,13 +22,11 @@ JOINT_NAMES: tuple[str, ...] = (
 )  # fmt: skip
 PARENTS: tuple[int, ...] = (-1, 0, 0, 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 9, 9, 12, 13, 14, 16, 17, 18, 19)
 
-# Joint groups (conventions.md sections 1 and 6).
+# Joint groups (docs/conventions.md sections 1 and 6).
 HEAD, LEFT_WRIST, RIGHT_WRIST = 15, 20, 21
 TRACKED: tuple[int, ...] = (HEAD, LEFT_WRIST, RIGHT_WRIST)
 HANDS: tuple[int, ...] = (LEFT_WRIST, RIGHT_WRIST)
-ANKLES: tuple[int, ...] = (7, 8)
 TOES: tuple[int, ...] = (10, 11)
-FEET: tuple[int, ...] = (7, 8, 10, 11)
 JLM_UPPER: tuple[int, ...] = (0, 3, 6, 9, 12, 13, 14, 15, 16, 17, 18, 19, 20, 21)
 JLM_LOWER: tuple[int, ...] = (1, 2, 4, 5, 7, 8, 10, 11)
 AGROL_UPPER: tuple[int, ...] = (3, 6, 9, 12, 13, 14, 15, 16, 17, 18, 19, 20, 21)
@@ -156,19 +153,3 @@ def forward_kinematics(
         pos[j] = pos[p] + step
     # Views back to frame-major order (a copy of the rotations would cost more than the FK itself).
     return np.moveaxis(pos, 0, -2), np.moveaxis(glob, 0, -3)
-
-
-def forward_kinematics_torch(
-    local: torch.Tensor, root_translation: torch.Tensor | None, offsets: torch.Tensor,
-    parents: tuple[int, ...] = PARENTS,
-) -> tuple[torch.Tensor, torch.Tensor]:  # fmt: skip
-    """Differentiable torch twin of :func:`forward_kinematics` (same arguments and returns)."""
-    offsets = offsets.to(local)
-    globs = [local[..., 0, :, :]]
-    zero = torch.zeros(local.shape[:-3] + (3,), dtype=local.dtype, device=local.device)
-    positions = [zero if root_translation is None else root_translation.to(local)]
-    for j in range(1, local.shape[-3]):
-        p = parents[j]
-        globs.append(globs[p] @ local[..., j, :, :])
-        positions.append(positions[p] + (globs[p] @ offsets[..., j, :, None])[..., 0])
-    return torch.stack(positions, dim=-2), torch.stack(globs, dim=-3)

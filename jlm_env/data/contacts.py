@@ -1,4 +1,4 @@
-"""Floor height and foot-contact labels (AvatarJLM's recipe, conventions.md section 5).
+"""Floor height and foot-contact labels (AvatarJLM's recipe, docs/conventions.md section 5).
 
 Floor: toe (10, 11) heights in frames where the toe moves < 5 mm/frame, clustered by a 1-D DBSCAN
 (eps 5 mm, min 3 samples); floor = median of the lowest cluster, minus 1 cm.
@@ -46,6 +46,12 @@ def dbscan_1d(values: np.ndarray, eps: float, min_samples: int) -> np.ndarray:
     labels = np.empty_like(labels_sorted)
     labels[order] = labels_sorted
     return labels
+
+
+def still_threshold(fps: float) -> float:
+    """Displacement per frame (m) below which a joint counts as still at ``fps``: the 60 fps threshold
+    scaled to the same speed (0.3 m/s)."""
+    return STILL_PER_FRAME * REFERENCE_FPS / float(fps)
 
 
 def _speed_per_frame(pos: np.ndarray, fps: float) -> np.ndarray:

@@ -1,4 +1,4 @@
-"""The field's kinematic metrics (conventions.md section 6): pure functions, arrays in, numbers out.
+"""The field's kinematic metrics (docs/conventions.md section 6): pure functions, arrays in, numbers out.
 
 P, G: predicted / ground-truth global joint positions (T, 22, 3) in metres. Each metric is computed per
 sequence over all frames; a protocol's figure is the unweighted mean over sequences

@@ -1,0 +1,100 @@
+"""The one home of the facts every stage shares: how a clip becomes tracker input and ground truth, where
+its floor is, which frames are in contact, and how a predicted pose is placed in the world.
+
+The environment, the evaluation harness, training and the data importers all call these functions, so
+that they cannot disagree (docs/conventions.md sections 3 to 5):
+
+* a clip of T frames gives T-1 signal frames; signal frame t describes clip frame t+1 (frame t feeds the
+  velocities), so the ground truth of a prediction is clip frames 1..T-1 (:func:`target_frames`);
+* the floor is the clip's stored floor, else the importer's DBSCAN estimate (:func:`floor_of`);
+* contacts are the clip's stored labels, else the importer's rule on its joints (:func:`contacts_of`);
+* a predicted pose is placed by head alignment: FK without translation, then the body is moved so its
+  head joint lies on the tracked head (:func:`place_poses`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from jlm_env.data.contacts import contact_labels, estimate_floor
+from jlm_env.motion import MotionClip
+from jlm_env.pose import head_aligned_translation, pose_to_rotations
+from jlm_env.signals import encode_tracker_poses
+from jlm_env.skeleton import HEAD, TRACKED, forward_kinematics
+
+#: Clip frames a signal frame lags behind: signal frame t describes clip frame t + SIGNAL_LAG.
+SIGNAL_LAG = 1
+
+
+@dataclass
+class PlacedMotion:
+    """A pose sequence placed in the world: what is compared with the ground truth."""
+
+    local_rotations: np.ndarray  # (N, 22, 3, 3)
+    root_translation: np.ndarray  # (N, 3)
+    joint_positions: np.ndarray  # (N, 22, 3)
+
+
+def _frames(clip: MotionClip, start: int, stop: int | None) -> tuple[int, int]:
+    """Checked target-frame range ``start..stop-1`` of a clip (frame 0 has no signal of its own)."""
+    stop = clip.num_frames if stop is None else int(stop)
+    if not SIGNAL_LAG <= start < stop <= clip.num_frames:
+        raise ValueError(f"clip {clip.clip_id!r}: target frames {start}..{stop - 1} must lie in "
+                         f"{SIGNAL_LAG}..{clip.num_frames - 1} (frame 0 only feeds velocities)")  # fmt: skip
+    return start, stop
+
+
+def tracked_poses(clip: MotionClip, start: int = SIGNAL_LAG, stop: int | None = None) -> tuple[np.ndarray, ...]:
+    """Global rotations (n+1, 3, 3, 3) and positions (n+1, 3, 3) of the head and wrists over target frames
+    ``start..stop-1`` plus the frame before them (velocities need it): what the headset and controllers
+    report. :func:`jlm_env.signals.encode_tracker_poses` turns them into n signal frames."""
+    start, stop = _frames(clip, start, stop)
+    frames = slice(start - SIGNAL_LAG, stop)
+    return clip.global_rotations[frames][:, list(TRACKED)], clip.joint_positions[frames][:, list(TRACKED)]
+
+
+def clip_signals(clip: MotionClip, start: int = SIGNAL_LAG, stop: int | None = None) -> np.ndarray:
+    """(n, 54) tracker input describing target frames ``start..stop-1`` (the whole clip: T-1 frames)."""
+    return encode_tracker_poses(*tracked_poses(clip, start, stop))
+
+
+def target_frames(clip: MotionClip, start: int = SIGNAL_LAG, stop: int | None = None) -> MotionClip:
+    """The ground truth the signal of :func:`clip_signals` describes (the whole clip: frames 1..T-1)."""
+    start, stop = _frames(clip, start, stop)
+    return clip[start:stop]
+
+
+def tracked_head(clip: MotionClip, start: int = SIGNAL_LAG, stop: int | None = None) -> np.ndarray:
+    """(n, 3) tracked head positions of target frames ``start..stop-1``: where head alignment puts the head."""
+    start, stop = _frames(clip, start, stop)
+    return clip.joint_positions[start:stop, HEAD]
+
+
+def floor_of(clip: MotionClip) -> float:
+    """The clip's floor height (m); without a stored one (synthetic clips), the importer's estimate."""
+    if clip.floor_height is not None:
+        return float(clip.floor_height)
+    return estimate_floor(clip.joint_positions, clip.fps)
+
+
+def contacts_of(clip: MotionClip) -> np.ndarray:
+    """(T, 4) foot-contact labels of the clip: stored ones, else the importer's rule above :func:`floor_of`."""
+    if clip.contacts is not None:
+        return clip.contacts
+    return contact_labels(clip.joint_positions, floor_of(clip), clip.fps)
+
+
+def place_poses(poses: np.ndarray, head_positions: np.ndarray, offsets: np.ndarray,
+                gram_schmidt: bool = True) -> PlacedMotion:  # fmt: skip
+    """(N, 132) tracker output -> a world motion whose head joint lies on ``head_positions`` (N, 3)."""
+    local = pose_to_rotations(np.asarray(poses, dtype=np.float64), gram_schmidt=gram_schmidt)
+    trans = head_aligned_translation(local, offsets, head_positions)
+    pos, _ = forward_kinematics(local, trans, offsets)
+    return PlacedMotion(local, trans, np.ascontiguousarray(pos))
+
+
+def place_on_clip(poses: np.ndarray, clip: MotionClip, start: int = SIGNAL_LAG) -> PlacedMotion:
+    """Place poses predicted from :func:`clip_signals` of ``clip`` (from target frame ``start`` on)."""
+    return place_poses(poses, tracked_head(clip, start, start + len(poses)), clip.offsets)
