@@ -1,24 +1,8 @@
 """Motion data: importers (BVH, ASF/AMC, AMASS), retargeting onto SMPL-22, resampling, floor and
-contacts, converted datasets and the train/test protocols."""
+contacts, converted datasets and the train/test protocols. Formats, protocols and data sources are each
+registered once (:func:`~jlm_env.data.importers.register_importer`,
+:func:`~jlm_env.data.protocols.register_protocol`, :func:`~jlm_env.data.protocols.register_source`).
 
-from jlm_env.data.amass import import_amass
-from jlm_env.data.asf_amc import import_amc
-from jlm_env.data.bvh import import_bvh
-from jlm_env.data.dataset import DatasetIndex, ImportOptions, ImportReport, import_folder, load_split
-from jlm_env.data.protocols import Protocol, get_protocol
-from jlm_env.data.retarget import JointMap, MotionImportError
-
-__all__ = [
-    "DatasetIndex",
-    "ImportOptions",
-    "ImportReport",
-    "JointMap",
-    "MotionImportError",
-    "Protocol",
-    "get_protocol",
-    "import_amass",
-    "import_amc",
-    "import_bvh",
-    "import_folder",
-    "load_split",
-]
+Import from the modules themselves (``jlm_env.data.dataset.load_split``): the package imports nothing, so
+that using one part does not load the others.
+"""

@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from jlm_env.data.importers import ImportOptions, register_importer
 from jlm_env.data.retarget import MotionImportError
 from jlm_env.motion import MotionClip
 from jlm_env.rotations import axis_angle_to_matrix
@@ -207,3 +208,11 @@ def import_amass(
     return MotionClip(
         fps, pelvis, local, skel.offsets, clip_id=clip_id or path.stem, source=str(path), metadata=meta
     )
+
+
+@register_importer(
+    "amass", (".npz",), "AMASS SMPL+H / SMPL-X motions (per-subject shape.npz skipped)", skip=("shape.npz",)
+)
+def _read_with_options(path: Path, options: ImportOptions, clip_id: str) -> MotionClip:
+    """:func:`import_amass` with the options' body model and paper mode."""
+    return import_amass(path, body_model=options.body_model, paper_mode=options.paper_mode, clip_id=clip_id)

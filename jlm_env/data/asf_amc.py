@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from jlm_env.data.importers import ImportOptions, register_importer
 from jlm_env.data.retarget import JointMap, MotionImportError, SourceMotion, cmu_asf_map, read_text, retarget
 from jlm_env.motion import MotionClip
 from jlm_env.skeleton import Skeleton
@@ -518,3 +519,17 @@ def import_amc(
     """Read an ASF/AMC trial and retarget it onto SMPL-22 (default: the CMU ASF map with ``spine3``)."""
     src = read_asf_amc(amc_path, asf, fps, scale)
     return retarget(src, joint_map or cmu_asf_map(spine3), skeleton, clip_id=clip_id or Path(amc_path).stem)
+
+
+@register_importer("asf-amc", (".amc",), "ASF/AMC trials, the .asf found beside each .amc (default: CMU's)")
+def _read_with_options(path: Path, options: ImportOptions, clip_id: str) -> MotionClip:
+    """:func:`import_amc` with the options' joint map, gender, AMC rate, Spine3 bone and scale."""
+    return import_amc(
+        path,
+        joint_map=options.load_joint_map(),
+        skeleton=Skeleton.smpl(options.gender),
+        fps=options.amc_fps,
+        spine3=options.asf_spine3,
+        scale=options.scale,
+        clip_id=clip_id,
+    )

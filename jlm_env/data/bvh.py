@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from jlm_env.data.importers import ImportOptions, register_importer
 from jlm_env.data.retarget import CMU_BVH_MAP, JointMap, MotionImportError, SourceMotion, read_text, retarget
 from jlm_env.motion import MotionClip
 from jlm_env.skeleton import Skeleton
@@ -326,3 +327,15 @@ def import_bvh(
     if drop_tpose if drop_tpose is not None else joint_map is CMU_BVH_MAP:
         src = trim_cgspeed(src)
     return retarget(src, joint_map, skeleton, clip_id=clip_id or path.stem)
+
+
+@register_importer("bvh", (".bvh",), "BVH, any skeleton with a joint map (default: the cgspeed CMU trials)")
+def _read_with_options(path: Path, options: ImportOptions, clip_id: str) -> MotionClip:
+    """:func:`import_bvh` with the options' joint map, gender and scale (default: cgspeed's)."""
+    return import_bvh(
+        path,
+        options.load_joint_map(),
+        Skeleton.smpl(options.gender),
+        scale=options.scale or CGSPEED_SCALE,
+        clip_id=clip_id,
+    )

@@ -1,8 +1,10 @@
 """Folders of motion files -> folders of converted clips, and the protocol splits built on them.
 
-``import_folder`` converts every .bvh/.amc/.npz under a folder to ``out/<clip_id>.npz`` (60 fps, floor and
-contacts set), in parallel, resumably, keeping good clips when some files are bad, and indexes them in
-``out/index.json``. ``load_split`` does this on first use for the clips of one protocol split, in the cache.
+``import_folder`` converts every motion file under a folder (those of the registered importers,
+:mod:`jlm_env.data.importers`: .bvh/.amc/.npz built in) to ``out/<clip_id>.npz`` (60 fps, floor and contacts
+set), in parallel, resumably, keeping good clips when some files are bad, and indexes them in
+``out/index.json``. ``load_split`` does this on first use for the clips of one protocol split, in the cache,
+as the protocol's registered data source says (:mod:`jlm_env.data.protocols`).
 """
 
 from __future__ import annotations
@@ -19,56 +21,17 @@ import numpy as np
 from tqdm import tqdm
 
 from jlm_env.data.contacts import with_floor_and_contacts
-from jlm_env.data.protocols import Protocol, get_protocol
-from jlm_env.data.resample import MODES, resample as resample_clip
-from jlm_env.data.retarget import JointMap, MotionImportError
+from jlm_env.data.importers import DATA_HELP, ImportOptions, find_motion_files, read_motion_file
+from jlm_env.data.protocols import Protocol, get_protocol, get_source
+from jlm_env.data.resample import resample as resample_clip
+from jlm_env.data.retarget import MotionImportError
 from jlm_env.io_utils import atomic_write_json
 from jlm_env.motion import MotionClip
 from jlm_env.paths import cache_dir, shared_data_dir
-from jlm_env.skeleton import HEAD, TRACKED, Skeleton
+from jlm_env.skeleton import HEAD, TRACKED
 
 INDEX_NAME = "index.json"
 INDEX_VERSION = 1
-SUFFIXES: dict[str, str] = {".bvh": "bvh", ".amc": "asf-amc", ".npz": "amass"}
-#: AMASS ships per-subject ``shape.npz`` files (betas only) beside the motions: not motions.
-_NOT_MOTIONS = {"shape.npz", INDEX_NAME}
-DATA_HELP = (
-    "Get the CMU trials (BVH: the cgspeed conversion; or ASF/AMC from mocap.cs.cmu.edu) or AMASS, and "
-    "pass the folder as data_dir= (CLI: --data) or set $JLM_ENV_DATA (a folder holding cmu-bvh/ "
-    "and/or the AMASS subsets, e.g. CMU/, BioMotionLab_NTroje/, MPI_HDM05/)."
-)
-
-
-@dataclass(frozen=True)
-class ImportOptions:
-    """How files become clips (recorded in the index: a change re-imports).
-
-    Attributes:
-        fps: target frame rate; resample: 'slerp' or 'stride'.
-        gender: target skeleton for BVH/ASF input ('neutral', 'male', 'female').
-        joint_map: a joint-map JSON file for non-CMU BVH/ASF skeletons (None: the CMU maps).
-        scale: metres per BVH/ASF unit (None: the format default).
-        asf_spine3: ASF bone driving SMPL Spine3 ('lowerneck' as for the BVH, or 'thorax').
-        amc_fps: AMC frame rate (AMC files do not store one).
-        body_model: AMASS body-model folder or .npz (None: the mean-shape table skeleton, with a warning).
-        paper_mode: AMASS on the male model with zero betas, as the reference pipelines do.
-    """
-
-    fps: float = 60.0
-    resample: str = "slerp"
-    gender: str = "neutral"
-    joint_map: str | None = None
-    scale: float | None = None
-    asf_spine3: str = "lowerneck"
-    amc_fps: float = 120.0
-    body_model: str | None = None
-    paper_mode: bool = False
-
-    def __post_init__(self) -> None:
-        if self.resample not in MODES:
-            raise ValueError(f"resample must be one of {MODES}, got {self.resample!r}")
-        if not self.fps > 0:
-            raise ValueError(f"fps must be positive, got {self.fps}")
 
 
 @dataclass
@@ -160,59 +123,6 @@ def clip_id_for(rel_path: str | Path) -> str:
     """Clip id of a file relative to the imported folder: the path without suffix, '/' -> '__'."""
     rel = Path(rel_path)
     return "__".join(rel.with_suffix("").parts)
-
-
-def find_motion_files(src: str | Path) -> list[Path]:
-    """Every .bvh/.amc/.npz under ``src`` (sorted, relative to ``src``); AMASS ``shape.npz`` excluded."""
-    src = Path(src)
-    if not src.is_dir():
-        raise FileNotFoundError(f"{src}: no such folder. {DATA_HELP}")
-    return sorted(
-        p.relative_to(src)
-        for p in src.rglob("*")
-        if p.suffix.lower() in SUFFIXES and p.name not in _NOT_MOTIONS and p.is_file()
-    )
-
-
-def read_motion_file(
-    path: str | Path, options: ImportOptions = ImportOptions(), clip_id: str | None = None
-) -> MotionClip:
-    """Import one file at its own frame rate (no resampling, no contacts)."""
-    path = Path(path)
-    kind = SUFFIXES.get(path.suffix.lower())
-    joint_map = JointMap.from_json(options.joint_map) if options.joint_map else None
-    clip_id = clip_id or path.stem
-    if kind == "bvh":
-        from jlm_env.data.bvh import CGSPEED_SCALE, import_bvh
-
-        return import_bvh(
-            path,
-            joint_map,
-            Skeleton.smpl(options.gender),
-            scale=options.scale or CGSPEED_SCALE,
-            clip_id=clip_id,
-        )
-    if kind == "asf-amc":
-        from jlm_env.data.asf_amc import import_amc
-
-        return import_amc(
-            path,
-            joint_map=joint_map,
-            skeleton=Skeleton.smpl(options.gender),
-            fps=options.amc_fps,
-            spine3=options.asf_spine3,
-            scale=options.scale,
-            clip_id=clip_id,
-        )
-    if kind == "amass":
-        from jlm_env.data.amass import import_amass
-
-        return import_amass(
-            path, body_model=options.body_model, paper_mode=options.paper_mode, clip_id=clip_id
-        )
-    raise MotionImportError(
-        f"{path}: unknown motion file type {path.suffix!r} (expected {', '.join(SUFFIXES)})"
-    )
 
 
 def convert_file(
@@ -366,10 +276,9 @@ def _source_folder(protocol: Protocol, data_dir: str | Path | None) -> Path:
     base = Path(data_dir) if data_dir is not None else shared_data_dir()
     if base is None:
         raise FileNotFoundError(f"protocol {protocol.name}: no motion data found. {DATA_HELP}")
+    source = get_source(protocol.source)
     for cand in (base / protocol.source, base):
-        if protocol.source == "cmu-bvh" and cand.is_dir() and any(cand.glob("*.bvh")):
-            return cand
-        if protocol.source != "cmu-bvh" and cand.is_dir():
+        if source.holds(cand):
             return cand
     raise FileNotFoundError(
         f"protocol {protocol.name}: {base} holds no {protocol.source} data "
@@ -378,16 +287,8 @@ def _source_folder(protocol: Protocol, data_dir: str | Path | None) -> Path:
 
 
 def split_files(protocol: Protocol, split: str, folder: Path) -> list[Path]:
-    """Relative paths (under the source folder) of the files of a split."""
-    ids = protocol.ids(split)
-    if protocol.source == "cmu-bvh":
-        return [Path(f"{i}.bvh") for i in ids]
-    if not protocol.by_subset:
-        return [Path(i) for i in ids]
-    missing = [s for s in ids if not (folder / s).is_dir()]
-    if missing:
-        raise FileNotFoundError(f"{folder}: AMASS subset folder(s) {missing} not found. {DATA_HELP}")
-    return [Path(s) / p for s in ids for p in find_motion_files(folder / s)]
+    """Relative paths (under the source folder) of the files of a split, as its data source lists them."""
+    return get_source(protocol.source).files(protocol, split, folder)
 
 
 def load_split(
@@ -424,16 +325,11 @@ def load_split(
             f"protocol {protocol} ({split}): {len(missing)} file(s) missing, e.g. "
             f"{', '.join(missing[:3])}. {DATA_HELP}"
         )
-    amass = proto.source == "amass"
-    options = ImportOptions(
-        fps=fps, resample=resample, body_model=body_model if amass else None, paper_mode=paper_mode and amass
+    source = get_source(proto.source)
+    options = source.import_options(
+        ImportOptions(fps=fps, resample=resample, body_model=body_model, paper_mode=paper_mode)
     )
-    if cache is None:
-        suffix = "" if (fps, resample) == (60.0, "slerp") else f"-{fps:g}fps-{resample}"
-        suffix += "-true-shape" if amass and not paper_mode else ""
-        suffix += "-bodymodel" if amass and body_model else ""
-        cache = cache_dir() / f"{proto.source}{suffix}"
-    cache = Path(cache)
+    cache = Path(cache) if cache is not None else cache_dir() / source.cache_name(options)
     report = import_folder(folder, cache, workers=workers, progress=progress, only=rels, options=options)
     if report.failed:
         raise MotionImportError(
