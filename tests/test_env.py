@@ -12,14 +12,17 @@ import pytest
 from env_helpers import env_clips, gt_policy, make_env, rollout
 
 import jlm_env
+from jlm_env.data.contacts import contact_labels
 from jlm_env.envs.frame_kinematics import FrameKinematics
 from jlm_env.envs.noise import TrackerNoise, apply_tracker_noise, dropout_mask
 from jlm_env.metrics.kinematic import kinematic_metrics
 from jlm_env.metrics.physical import UNITS as PHYSICAL_UNITS
 from jlm_env.metrics.physical import physical_metrics
+from jlm_env.motion import MotionClip
 from jlm_env.physics.replay import Replayer
+from jlm_env.pipeline import floor_of
 from jlm_env.pose import head_aligned_translation, pose_to_rotations
-from jlm_env.rotations import rot6d_to_matrix
+from jlm_env.rotations import Y_UP_TO_Z_UP, rot6d_to_matrix
 from jlm_env.signals import sparse_signal
 from jlm_env.skeleton import HEAD, TRACKED, Skeleton, forward_kinematics
 
@@ -126,6 +129,37 @@ def test_streamed_physics_matches_the_batched_replay() -> None:
     for key, value in batched.items():
         assert info["metrics"][key] == pytest.approx(value, rel=1e-9, abs=1e-12, nan_ok=True), key
     assert info["metrics"]["Penetration"] > 0 or info["metrics"]["Floating"] > 0
+
+
+def test_floor_and_kinematic_contacts_follow_the_importer_rules() -> None:
+    """Without a stored floor the env uses the importer's estimate (as the harness does), and its kinematic
+    contacts are the importer's labels, with the stillness threshold scaled by fps."""
+    fps, T = 120.0, 120
+    local = np.broadcast_to(np.eye(3), (T, 22, 3, 3)).copy()
+    local[:, 0] = Y_UP_TO_Z_UP  # the upright rest pose
+    x = np.maximum(0, np.arange(T) - T // 2) * 0.4 / fps  # standing, then 0.4 m/s: 3.3 mm per 120 fps frame
+    trans = np.stack([x, np.zeros(T), np.full(T, 0.93)], axis=1)
+    clip = MotionClip(fps, trans, local, Skeleton.smpl().offsets, clip_id="stand-then-walk")
+    env = make_env(clips=[clip], fps=fps, physics=False)
+    rec = rollout(env, lambda e: e.unwrapped.ground_truth_action(exact=True))[2]["record"]
+    assert rec.floor_height == floor_of(clip) < clip.joint_positions[..., 2].min()
+    labels = contact_labels(rec.gt_positions, rec.floor_height, fps)
+    np.testing.assert_array_equal(rec.contacts[1:], labels[1:])  # step 0 has no previous frame: still
+    # Standing feet touch; walking ones beat 0.3 m/s (an unscaled 5 mm/frame would call them still).
+    assert rec.contacts[: T // 2 - 2].any() and not rec.contacts[T // 2 + 1 :].any()
+
+
+def test_episode_record_copies_the_steps_taken() -> None:
+    env = make_env(physics=False)
+    env.reset(seed=0, options={"clip_id": "synthetic0"})
+    for _ in range(3):
+        env.step(gt_policy(env))
+    rec = env.unwrapped.episode_record()
+    assert rec.num_frames == 3 and rec.signal.shape == (3, 54) and rec.offsets.shape == (22, 3)
+    rec.pred_positions[:] = 0
+    rec.signal[:] = 0
+    again = env.unwrapped.episode_record()
+    assert again.pred_positions.any() and again.signal.any()
 
 
 def test_observation_layouts_hold_the_sparse_signal() -> None:

@@ -1,7 +1,7 @@
 """SparseBodyTrack-v0: drive a 22-joint SMPL body from a headset and two controllers, one frame per step.
 
 An episode replays one motion clip (or a segment of it). Each step the agent sees the sparse tracking
-signal (conventions.md section 3) and answers with a pose: 132 numbers, the root orientation and 21 local
+signal (docs/conventions.md section 3) and answers with a pose: 132 numbers, the root orientation and 21 local
 rotations in 6D (Gram-Schmidt applied, so any finite numbers are accepted). The body is placed by head
 alignment (its head joint on the tracked head), compared with the ground truth, and optionally checked in
 MuJoCo for floor contact and penetration.
@@ -33,20 +33,22 @@ from __future__ import annotations
 
 import os
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, fields, replace
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from jlm_env.data.contacts import HEIGHT_LIMITS, still_threshold
 from jlm_env.envs.frame_kinematics import FrameKinematics
 from jlm_env.envs.noise import TRACKER_NAMES, TrackerNoise, apply_tracker_noise
 from jlm_env.metrics.kinematic import kinematic_metrics
 from jlm_env.motion import CONTACT_JOINTS, MotionClip
+from jlm_env.pipeline import floor_of, target_frames, tracked_poses
 from jlm_env.pose import POSE_DIM, rotations_to_pose
 from jlm_env.signals import SIGNAL_DIM, encode_tracker_poses
-from jlm_env.skeleton import HEAD, NUM_JOINTS, TRACKED
+from jlm_env.skeleton import HEAD, NUM_JOINTS
 
 OBSERVATION_LAYOUTS = ("window", "frame", "dict")
 TRANSLATIONS = ("head", "action", "ground_truth")
@@ -54,16 +56,17 @@ REWARDS = ("mpjpe", "exp_mpjpe")
 #: Observation bounds: metres and metres per frame (a clip beyond them is refused at reset).
 POSITION_LIMIT = 1000.0
 VELOCITY_LIMIT = 1000.0
-#: Kinematic contact thresholds (conventions.md section 5): height above the floor, speed per frame.
-CONTACT_HEIGHTS = np.array([0.08, 0.08, 0.04, 0.04])
-CONTACT_SPEED = 0.005
+#: Feet of the kinematic contact check and their height limits (docs/conventions.md section 5).
+_FEET = list(CONTACT_JOINTS)
+_FOOT_HEIGHT_LIMITS = np.array(HEIGHT_LIMITS)
 #: Ground-truth results kept per env (oldest dropped first).
 GT_CACHE_SIZE = 64
 
 
 @dataclass
 class EpisodeRecord:
-    """Everything an episode predicted and the ground truth it was compared with (N = steps taken)."""
+    """Everything an episode predicted and the ground truth it was compared with (N = steps taken; the
+    running episode holds one of its full length, filled step by step)."""
 
     clip_id: str
     fps: float
@@ -102,6 +105,43 @@ class EpisodeRecord:
         return MotionClip(self.fps, trans, local, self.offsets, floor_height=self.floor_height,
                           clip_id=f"{self.clip_id}:{tag}", source="SparseBodyTrack-v0")  # fmt: skip
 
+    def first(self, num_frames: int) -> EpisodeRecord:
+        """Copies of the first ``num_frames`` frames (every array is per frame but the skeleton's offsets)."""
+        per_frame = {f.name: getattr(self, f.name)[:num_frames].copy() for f in fields(self)
+                     if isinstance(getattr(self, f.name), np.ndarray) and f.name != "offsets"}  # fmt: skip
+        return replace(self, **per_frame)
+
+
+@dataclass
+class Episode:
+    """The episode being played: its record (full length, predictions filled up to ``steps``) and the
+    tracked head positions the body is placed on."""
+
+    record: EpisodeRecord
+    head: np.ndarray  # (n, 3) tracked head positions (noise included): where head alignment puts the head
+    steps: int = 0
+
+    @property
+    def over(self) -> bool:
+        """All the episode's frames are predicted."""
+        return self.steps >= self.record.num_frames
+
+    @property
+    def next_frame(self) -> int:
+        """Episode frame the next step predicts (the last one once the episode is over)."""
+        return min(self.steps, self.record.num_frames - 1)
+
+    def store(self, local: np.ndarray, trans: np.ndarray, pos: np.ndarray, contacts: np.ndarray,
+              penetration: float) -> None:  # fmt: skip
+        """Record the step's placed pose and its contacts, and count the step."""
+        rec, k = self.record, self.steps
+        rec.pred_local_rotations[k] = local
+        rec.pred_root_translation[k] = trans
+        rec.pred_positions[k] = pos
+        rec.contacts[k] = contacts
+        rec.penetration[k] = penetration
+        self.steps = k + 1
+
 
 def _box(low: float, high: float, shape: tuple[int, ...]) -> spaces.Box:
     return spaces.Box(low=np.float32(low), high=np.float32(high), shape=shape, dtype=np.float32)
@@ -111,6 +151,12 @@ def signal_bounds() -> tuple[np.ndarray, np.ndarray]:
     """(54,) low/high of the sparse signal: 6D parts in [-1, 1], positions and velocities wide but finite."""
     high = np.concatenate([np.ones(36), np.full(9, POSITION_LIMIT), np.full(9, VELOCITY_LIMIT)])
     return (-high).astype(np.float32), high.astype(np.float32)
+
+
+def joint_distances(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(J,) distances between two (J, 3) joint sets (m): einsum, cheaper than a norm for one frame."""
+    diff = a - b
+    return np.sqrt(np.einsum("ij,ij->i", diff, diff))
 
 
 def available_render_modes() -> list[str]:
@@ -212,10 +258,11 @@ class SparseBodyTrackEnv(gym.Env):
         self.action_space = _box(-1.0, 1.0, (self.action_dim,))
         self.observation_space = self._make_observation_space()
 
+        self._still_speed = still_threshold(self.fps)
         self._kin = FrameKinematics(self.clips[0].offsets)
         self._phys: Any = None  # per-step MuJoCo checks (jlm_env.envs.step_physics), created on first reset
         self._renderer: Any = None
-        self._episode: dict[str, Any] | None = None
+        self._episode: Episode | None = None
         self._gt_cache: dict[tuple, tuple[dict[str, float], Any]] = {}
 
     # ------------------------------------------------------------------------------------ setup
@@ -264,12 +311,6 @@ class SparseBodyTrackEnv(gym.Env):
         })  # fmt: skip
         return spaces.Dict({**{name: part for name in TRACKER_NAMES}, "valid": spaces.MultiBinary(3)})
 
-    def _floor(self, clip: MotionClip) -> float:
-        """The clip's floor; clips without one use their lowest ground-truth joint height."""
-        if clip.floor_height is not None:
-            return float(clip.floor_height)
-        return float(clip.joint_positions[..., 2].min())
-
     # ------------------------------------------------------------------------------------ reset
     def _choose_segment(self, options: dict[str, Any]) -> tuple[int, int, int]:
         unknown = set(options) - {"clip_id", "start_frame", "num_frames"}
@@ -304,14 +345,42 @@ class SparseBodyTrackEnv(gym.Env):
                              f"{self.clips[index].clip_id!r} has {T} frames; frame 0 only feeds velocities)")  # fmt: skip
         return index, start, num
 
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+    def reset(self, *, seed: int | None = None,
+              options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:  # fmt: skip
+        """Start an episode on a clip segment (options: ``clip_id``, ``start_frame``, ``num_frames``)."""
         super().reset(seed=seed)
         index, start, n = self._choose_segment(dict(options or {}))
         clip = self.clips[index]
-        track = list(TRACKED)
-        rot = clip.global_rotations[start - 1 : start + n, track]
-        pos = clip.joint_positions[start - 1 : start + n, track]
-        valid = np.ones((n + 1, 3), dtype=bool)
+        self._episode = self._new_episode(clip, start, start + n)
+        self._kin.set_offsets(clip.offsets)
+        if self.physics:
+            self._begin_physics(self._episode.record)
+        if self.render_mode == "human":
+            self.render()
+        return self._observation(0), {**self._base_info(0), "start_frame": start, "num_frames": n}
+
+    def _new_episode(self, clip: MotionClip, start: int, stop: int) -> Episode:
+        """An episode over target frames ``start..stop-1``: what the trackers report of them, their ground
+        truth and zeroed prediction buffers."""
+        signal, valid, head = self._tracking(clip, start, stop)
+        target = target_frames(clip, start, stop)
+        n = stop - start
+        gt_positions = clip.joint_positions[start:stop]  # the clip's cached FK: target's would run it again
+        record = EpisodeRecord(
+            clip_id=clip.clip_id, fps=self.fps, start_frame=start, floor_height=floor_of(clip),
+            pred_local_rotations=np.zeros((n, NUM_JOINTS, 3, 3)), pred_root_translation=np.zeros((n, 3)),
+            pred_positions=np.zeros((n, NUM_JOINTS, 3)), gt_local_rotations=target.local_rotations,
+            gt_root_translation=target.root_translation, gt_positions=gt_positions, tracker_valid=valid,
+            signal=signal, offsets=clip.offsets,
+            contacts=np.zeros((n, len(CONTACT_JOINTS)), dtype=bool), penetration=np.zeros(n),
+        )  # fmt: skip
+        return Episode(record, head)
+
+    def _tracking(self, clip: MotionClip, start: int, stop: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """What the trackers report of target frames ``start..stop-1``, noise included: the (n, 54) signal,
+        the (n, 3) validity and the (n, 3) head positions."""
+        rot, pos = tracked_poses(clip, start, stop)
+        valid = np.ones(pos.shape[:2], dtype=bool)
         if self.noise.enabled:
             rot, pos, valid = apply_tracker_noise(rot, pos, self.noise, self.np_random)
         signal = encode_tracker_poses(rot, pos)
@@ -319,26 +388,22 @@ class SparseBodyTrackEnv(gym.Env):
         if not (np.all(signal >= low) and np.all(signal <= high)):
             raise ValueError(f"clip {clip.clip_id!r} leaves the observation bounds (|position| <= {POSITION_LIMIT} m, "
                              f"|velocity| <= {VELOCITY_LIMIT} m/frame)")  # fmt: skip
-        frames = slice(start, start + n)
-        self._kin.set_offsets(clip.offsets)
-        self._episode = {
-            "clip": clip, "start": start, "n": n, "k": 0, "floor": self._floor(clip),
-            "signal": signal, "valid": valid[1:], "head": pos[1:, 0].astype(np.float64),
-            "gt_pos": clip.joint_positions[frames], "gt_local": clip.local_rotations[frames],
-            "gt_trans": clip.root_translation[frames],
-            "pred_local": np.zeros((n, NUM_JOINTS, 3, 3)), "pred_pos": np.zeros((n, NUM_JOINTS, 3)),
-            "pred_trans": np.zeros((n, 3)), "contacts": np.zeros((n, 4), dtype=bool), "penetration": np.zeros(n),
-        }  # fmt: skip
-        if self.physics:
-            if self._phys is None:
-                from jlm_env.envs.step_physics import StepPhysics  # MuJoCo: only when physics is on
+        return signal, valid[1:], pos[1:, 0].astype(np.float64)  # row 0 is the frame before (velocities)
 
-                self._phys = StepPhysics()
-            self._phys.set_offsets(clip.offsets)
-            self._phys.begin(n, self._episode["floor"])
-        if self.render_mode == "human":
-            self.render()
-        return self._observation(0), {**self._base_info(0), "start_frame": start, "num_frames": n}
+    def _begin_physics(self, record: EpisodeRecord) -> None:
+        """Ready the per-step MuJoCo checks for the episode (built on first use: MuJoCo only when needed)."""
+        if self._phys is None:
+            from jlm_env.envs.step_physics import StepPhysics
+
+            self._phys = StepPhysics()
+        self._phys.set_offsets(record.offsets)
+        self._phys.begin(record.num_frames, record.floor_height)
+
+    def _require_episode(self, message: str) -> Episode:
+        """The running episode; before the first reset, a RuntimeError saying ``message``."""
+        if self._episode is None:
+            raise RuntimeError(message)
+        return self._episode
 
     # ------------------------------------------------------------------------------------- step
     def _check_action(self, action: Any) -> np.ndarray:
@@ -352,65 +417,73 @@ class SparseBodyTrackEnv(gym.Env):
             raise ValueError(f"action contains {bad} at index {int(np.argmax(~np.isfinite(a)))}")
         return a
 
-    def step(self, action: Any):
-        ep = self._episode
-        if ep is None:
-            raise RuntimeError("call reset() before step()")
-        if ep["k"] >= ep["n"]:
+    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
+        """Predict one frame: place the action's pose, score it against the ground truth and report."""
+        ep = self._require_episode("call reset() before step()")
+        if ep.over:
             raise RuntimeError("the episode is over (truncated/terminated); call reset()")
-        a = self._check_action(action)
-        k = ep["k"]
-        kin = self._kin
-        local = kin.set_pose(a[:POSE_DIM])
-        if self.translation == "head":
-            p, _ = kin.forward(None)
-            trans = ep["head"][k] - p[HEAD]
-            pos = kin.translate(trans)
-        else:
-            trans = ep["head"][k] + a[POSE_DIM:] if self.translation == "action" else ep["gt_trans"][k]
-            pos, _ = kin.forward(trans)
-        ep["pred_local"][k] = local
-        ep["pred_pos"][k] = pos
-        ep["pred_trans"][k] = trans
-        diff = pos - ep["gt_pos"][k]
-        errors = np.sqrt(np.einsum("ij,ij->i", diff, diff))
-        mpjpe = float(errors.mean())
-        contacts, penetration = self._contacts(ep, k, local, trans, pos)
-        ep["contacts"][k] = contacts
-        ep["penetration"][k] = penetration
-        ep["k"] = k + 1
-
-        reward = -mpjpe if self.reward_kind == "mpjpe" else float(np.exp(-10.0 * mpjpe))
+        k = ep.steps
+        local, trans, pos = self._place(self._check_action(action), ep)
+        ep.store(local, trans, pos, *self._contacts(ep, local, trans, pos))
+        errors = joint_distances(pos, ep.record.gt_positions[k])
+        mpjpe = float(errors.sum() / NUM_JOINTS)  # errors.mean() without its per-call overhead
         terminated = self.terminate_mpjpe is not None and mpjpe > self.terminate_mpjpe
-        truncated = not terminated and ep["k"] == ep["n"]
-        nxt = min(ep["k"], ep["n"] - 1)
-        info = self._base_info(nxt)
-        info.update(frame=ep["start"] + k, mpjpe=mpjpe, joint_errors=errors, contacts=contacts.copy(),
-                    penetration=penetration)  # fmt: skip
+        truncated = not terminated and ep.over
+        nxt = ep.next_frame
+        info = self._step_info(ep, k, nxt, errors, mpjpe)
         if terminated or truncated:
             info.update(self.episode_summary())
         if self.render_mode == "human":
             self.render()
-        return self._observation(nxt), reward, bool(terminated), bool(truncated), info
+        return self._observation(nxt), self._reward(mpjpe), bool(terminated), bool(truncated), info
 
-    def _contacts(self, ep: dict[str, Any], k: int, local: np.ndarray, trans: np.ndarray,
+    def _place(self, action: np.ndarray, ep: Episode) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The action's pose placed in the world by ``translation``: local rotations (22, 3, 3), root
+        translation (3,) and joint positions (22, 3), views of the kinematics buffers."""
+        kin, k = self._kin, ep.steps
+        local = kin.set_pose(action[:POSE_DIM])
+        if self.translation == "head":  # head alignment (docs/conventions.md section 4)
+            pos, _ = kin.forward(None)
+            trans = ep.head[k] - pos[HEAD]
+            return local, trans, kin.translate(trans)
+        if self.translation == "action":
+            trans = ep.head[k] + action[POSE_DIM:]
+        else:
+            trans = ep.record.gt_root_translation[k]
+        return local, trans, kin.forward(trans)[0]
+
+    def _contacts(self, ep: Episode, local: np.ndarray, trans: np.ndarray,
                   pos: np.ndarray) -> tuple[np.ndarray, float]:  # fmt: skip
         """Foot contacts (4,) and penetration (m) of the frame: MuJoCo's, or from the joint heights."""
         if self.physics:
-            return self._phys.step(k, trans, local)
-        feet = pos[list(CONTACT_JOINTS)]
-        height = feet[:, 2] - ep["floor"]
-        slow = (
-            True
-            if k == 0
-            else np.linalg.norm(feet - ep["pred_pos"][k - 1, list(CONTACT_JOINTS)], axis=-1) < CONTACT_SPEED
-        )
-        return (height < CONTACT_HEIGHTS) & slow, float(max(0.0, -pos[:, 2].min() + ep["floor"]))
+            return self._phys.step(ep.steps, trans, local)
+        return self._kinematic_contacts(ep, pos)
+
+    def _kinematic_contacts(self, ep: Episode, pos: np.ndarray) -> tuple[np.ndarray, float]:
+        """The importer's contact rule on the placed joints (docs/conventions.md section 5), with the speed
+        from the previous step (a foot counts as still on the first one); penetration of the lowest joint."""
+        k, rec = ep.steps, ep.record
+        feet = pos[_FEET]
+        still = k == 0 or joint_distances(feet, rec.pred_positions[k - 1, _FEET]) < self._still_speed
+        low = feet[:, 2] - rec.floor_height < _FOOT_HEIGHT_LIMITS
+        return low & still, float(max(0.0, rec.floor_height - pos[:, 2].min()))
+
+    def _reward(self, mpjpe: float) -> float:
+        """The frame's reward from its MPJPE (m), by ``reward``."""
+        return -mpjpe if self.reward_kind == "mpjpe" else float(np.exp(-10.0 * mpjpe))
+
+    def _step_info(self, ep: Episode, k: int, nxt: int, errors: np.ndarray, mpjpe: float) -> dict[str, Any]:
+        """The info of step ``k`` (module docstring); its tracker fields describe frame ``nxt``, the next
+        observation's."""
+        rec = ep.record
+        return {**self._base_info(nxt), "frame": rec.start_frame + k, "mpjpe": mpjpe,
+                "joint_errors": errors, "contacts": rec.contacts[k].copy(),
+                "penetration": float(rec.penetration[k])}  # fmt: skip
 
     # ------------------------------------------------------------------------------ observations
     def _observation(self, k: int) -> Any:
-        ep = self._episode
-        s = ep["signal"]
+        rec = self._episode.record
+        s = rec.signal
         if self.observation_layout == "window":
             obs = np.zeros((self.window, SIGNAL_DIM), dtype=np.float32)
             m = min(self.window, k + 1)
@@ -425,30 +498,19 @@ class SparseBodyTrackEnv(gym.Env):
                 "rotation": row[6 * t : 6 * t + 6].copy(), "rotation_velocity": row[18 + 6 * t : 24 + 6 * t].copy(),
                 "position": row[36 + 3 * t : 39 + 3 * t].copy(), "velocity": row[45 + 3 * t : 48 + 3 * t].copy(),
             }  # fmt: skip
-        out["valid"] = ep["valid"][k].astype(np.int8)
+        out["valid"] = rec.tracker_valid[k].astype(np.int8)
         return out
 
     def _base_info(self, k: int) -> dict[str, Any]:
-        ep = self._episode
-        return {"clip_id": ep["clip"].clip_id, "valid_frames": min(self.window, k + 1),
-                "tracker_valid": ep["valid"][k].copy()}  # fmt: skip
+        rec = self._episode.record
+        return {"clip_id": rec.clip_id, "valid_frames": min(self.window, k + 1),
+                "tracker_valid": rec.tracker_valid[k].copy()}  # fmt: skip
 
     # ---------------------------------------------------------------------------- episode results
     def episode_record(self) -> EpisodeRecord:
         """The frames predicted so far in this episode and their ground truth (copies)."""
-        ep = self._episode
-        if ep is None:
-            raise RuntimeError("no episode yet: call reset()")
-        k = ep["k"]
-        rec = EpisodeRecord(
-            clip_id=ep["clip"].clip_id, fps=self.fps, start_frame=ep["start"], floor_height=ep["floor"],
-            pred_local_rotations=ep["pred_local"][:k].copy(), pred_root_translation=ep["pred_trans"][:k].copy(),
-            pred_positions=ep["pred_pos"][:k].copy(), gt_local_rotations=ep["gt_local"][:k].copy(),
-            gt_root_translation=ep["gt_trans"][:k].copy(), gt_positions=ep["gt_pos"][:k].copy(),
-            tracker_valid=ep["valid"][:k].copy(), signal=ep["signal"][:k].copy(), offsets=ep["clip"].offsets,
-            contacts=ep["contacts"][:k].copy(), penetration=ep["penetration"][:k].copy(),
-        )  # fmt: skip
-        return rec
+        ep = self._require_episode("no episode yet: call reset()")
+        return ep.record.first(ep.steps)
 
     def episode_summary(self) -> dict[str, Any]:
         """``metrics``, ``ground_truth_metrics`` and ``record`` of the episode so far (what the last
@@ -490,14 +552,12 @@ class SparseBodyTrackEnv(gym.Env):
 
         float32 (in the action space; errors ~1e-8 m from rounding), or float64 with ``exact=True``
         (errors ~1e-15 m)."""
-        ep = self._episode
-        if ep is None:
-            raise RuntimeError("call reset() before ground_truth_action()")
-        k = min(ep["k"], ep["n"] - 1)
-        local = ep["gt_local"][k]
+        ep = self._require_episode("call reset() before ground_truth_action()")
+        rec, k = ep.record, ep.next_frame
+        local = rec.gt_local_rotations[k]
         pose = np.concatenate([local[:, :, 0], local[:, :, 1]], axis=-1).reshape(POSE_DIM)
         if self.translation == "action":
-            pose = np.concatenate([pose, ep["gt_trans"][k] - ep["gt_pos"][k, HEAD]])
+            pose = np.concatenate([pose, rec.gt_root_translation[k] - rec.gt_positions[k, HEAD]])
         return pose if exact else pose.astype(np.float32)
 
     # ------------------------------------------------------------------------------------ render
@@ -505,23 +565,21 @@ class SparseBodyTrackEnv(gym.Env):
         if self.render_mode is None:
             gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' to gym.make")
             return None
-        if self._episode is None:
-            raise RuntimeError("call reset() before render()")
+        ep = self._require_episode("call reset() before render()")
+        rec = ep.record
         if self._renderer is None:
             from jlm_env.envs.render import BodyRenderer
 
             self._renderer = BodyRenderer(self.width, self.height, human=self.render_mode == "human",
                                           quality=self.render_quality)  # fmt: skip
-        ep = self._episode
-        k = ep["k"]
-        last = k - 1
+        last = ep.steps - 1
         gt = max(last, 0)
         pred = None
         if last >= 0:
-            pred = (ep["pred_trans"][last], ep["pred_local"][last],
-                    np.linalg.norm(ep["pred_pos"][last] - ep["gt_pos"][last], axis=-1))  # fmt: skip
+            pred = (rec.pred_root_translation[last], rec.pred_local_rotations[last],
+                    np.linalg.norm(rec.pred_positions[last] - rec.gt_positions[last], axis=-1))  # fmt: skip
         return self._renderer.draw(
-            ep["clip"].offsets, ep["floor"], (ep["gt_trans"][gt], ep["gt_local"][gt]), pred
+            rec.offsets, rec.floor_height, (rec.gt_root_translation[gt], rec.gt_local_rotations[gt]), pred
         )
 
     def close(self) -> None:
