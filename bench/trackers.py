@@ -47,14 +47,16 @@ def load_signals() -> tuple[np.ndarray, str]:
 
 def make(spec: str, bf16: bool):
     """(tracker, where its weights came from)."""
-    from policies.registry import build_model, default_weights_path, make_tracker, tracker_for_model
+    from jlm_env.trackers import make_tracker
+    from policies.registration import learned
 
     if spec == "tpose":
         return make_tracker("tpose"), "none"
-    if default_weights_path(spec).is_file():
-        return make_tracker(spec, bf16=bf16), str(default_weights_path(spec).name)
+    registration, config = learned(spec)
+    if registration.default_weights(config).is_file():
+        return make_tracker(spec, bf16=bf16), registration.default_weights(config).name
     torch.manual_seed(0)
-    return tracker_for_model(build_model(spec).eval(), spec, bf16=bf16), "random-init"
+    return registration.tracker_for(registration.build_model(config).eval(), spec, bf16=bf16), "random-init"
 
 
 def skeleton_for(tracker) -> Skeleton:

@@ -28,8 +28,8 @@ def main() -> None:
     from jlm_env.paths import shared_data_dir
     from policies.augment import AugmentConfig
     from policies.data import WindowBatches, WindowConfig
-    from policies.losses import loss_for, make_targets
-    from policies.registry import build_model
+    from policies.losses import make_targets
+    from policies.registration import learned
     from policies.train import load_protocol
 
     if shared_data_dir() is None:
@@ -42,14 +42,15 @@ def main() -> None:
     for spec in specs:
         batch_size, steps = SETTINGS.get(spec, (8, 3))
         torch.manual_seed(0)
-        model = build_model(spec).train()
+        registration, config = learned(spec)
+        model = registration.build_model(config).train()
         window = int(model.config.window)
         data = WindowBatches(train_clips, WindowConfig(window=window, batch_size=batch_size,
                                                        augment=AugmentConfig(0.5, 180.0)), seed=0)  # fmt: skip
         t0 = time.perf_counter()
         batches = [data[i] for i in range(steps + 1)]
         assembly_ms = (time.perf_counter() - t0) / len(batches) * 1e3
-        loss_fn = loss_for(spec.split(":")[0])
+        loss_fn = registration.loss
         optimizer = torch.optim.Adam(model.parameters(), lr=1e-4)
 
         def step(batch: dict[str, torch.Tensor], bf16: bool) -> None:

@@ -1,11 +1,8 @@
-"""Trackers: sparse signals (headset + two controllers) -> 22-joint SMPL poses.
+"""Trackers: sparse signals (headset + two controllers) -> 22-joint SMPL poses, the torch side.
 
-``make_tracker(spec)`` builds one by name (``tpose``, ``avatarposer``, ``agrol-mlp``, ``jlm``, ``jlm:paper``,
-``jlm:small``, a plugin entry point, or ``module:Class``); see ``policies.base`` for the contract.
+Each tracker is one module ending in one registration (``REGISTRATION``), declared as an entry point of
+group ``jlm_env.trackers`` in ``pyproject.toml``: ``tpose`` (:mod:`policies.tpose`), ``avatarposer``,
+``agrol-mlp`` and ``jlm`` (``jlm:small``, ``jlm:paper``). Build one with
+:func:`jlm_env.trackers.make_tracker`; :mod:`policies.registration` holds the learned-tracker registration
+and weight files, :mod:`policies.train` the training loop. Importing this package imports no torch.
 """
-
-from policies.base import ModelTracker, Tracker, load_tracker, save_weights
-from policies.registry import available_trackers, build_model, make_tracker
-
-__all__ = ["Tracker", "ModelTracker", "load_tracker", "save_weights", "make_tracker", "available_trackers",
-           "build_model"]  # fmt: skip

@@ -20,6 +20,8 @@ from torch import nn
 
 from jlm_env.signals import SIGNAL_DIM
 from policies.base import full_precision
+from policies.losses import agrol_loss
+from policies.registration import LearnedTracker
 
 
 @dataclass
@@ -77,7 +79,6 @@ class AgrolMLP(nn.Module):
     output_frames = "all"
     supports_last_only = True
     config_class = AgrolMLPConfig
-    tracker_name = "agrol-mlp"
     window_start = "pad"
 
     def __init__(self, config: AgrolMLPConfig) -> None:
@@ -97,3 +98,7 @@ class AgrolMLP(nn.Module):
         h = self.motion_mlp(h, last_only=last_only)  # bf16 under an autocast
         with full_precision(h):
             return {"pose": self.output_fc(h.float())}
+
+
+REGISTRATION = LearnedTracker(name="agrol-mlp", summary="AGRoL-MLP (CVPR 2023): the MLP baseline, 196-frame windows",
+                              demo_rank=2, model=AgrolMLP, loss=agrol_loss)

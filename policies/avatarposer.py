@@ -3,7 +3,7 @@
 Linear(54 -> 256); 3 post-norm encoder layers (d 256, 8 heads, feed-forward 2048, dropout 0.1, no positional
 encoding); the last frame's feature feeds ``stabilizer`` (root orientation 6D) and
 ``joint_rotation_decoder`` (21 local 6D). About 4.1 M parameters, parameter names as released
-(conventions.md section 9). Under a bf16 autocast only the encoder runs in bf16. The paper's IK refinement is not in the released code and not here.
+(docs/conventions.md section 9). Under a bf16 autocast only the encoder runs in bf16. The paper's IK refinement is not in the released code and not here.
 """
 
 from __future__ import annotations
@@ -16,6 +16,8 @@ from torch import nn
 from jlm_env.signals import SIGNAL_DIM
 from policies.base import full_precision
 from policies.layers import encoder_layer_forward
+from policies.losses import avatarposer_loss
+from policies.registration import LearnedTracker
 
 
 @dataclass
@@ -35,7 +37,6 @@ class AvatarPoser(nn.Module):
 
     output_frames = "last"
     config_class = AvatarPoserConfig
-    tracker_name = "avatarposer"
 
     def __init__(self, config: AvatarPoserConfig) -> None:
         super().__init__()
@@ -68,3 +69,7 @@ class AvatarPoser(nn.Module):
         for layer in layers[:-1]:
             h = layer(h)
         return encoder_layer_forward(layers[-1], h, last_only=True)[:, 0]
+
+
+REGISTRATION = LearnedTracker(name="avatarposer", summary="AvatarPoser (ECCV 2022): transformer over the window",
+                              demo_rank=1, model=AvatarPoser, loss=avatarposer_loss)

@@ -1,115 +1,25 @@
-"""The tracker interface: what users, the Gymnasium environment and the evaluation harness call.
+"""The torch side of the tracker interface: :class:`ModelTracker` runs any model of the contract in
+:mod:`policies.registration` as a :class:`jlm_env.trackers.Tracker`, causal sliding windows by default.
 
-Contract between the models, the trainer and the harness
---------------------------------------------------------
-Models (``nn.Module``) take the sparse signal ``x: Tensor (B, W, 54)``: the 54-number AvatarPoser layout of
-``jlm_env.signals`` with raw world values (Z-up metres, not head-relative, not normalised; conventions.md
-section 3). ``forward(x)`` returns a dict:
-
-* ``"pose"``: (B, W, 132) for models that predict every frame of the window (class attribute
-  ``output_frames = "all"``: jlm, agrol-mlp) or (B, 132) for last-frame models (``output_frames = "last"``:
-  avatarposer). An "all" model with the class attribute ``supports_last_only = True`` also takes
-  ``forward(x, last_only=True)`` and may then compute the last frame only (agrol-mlp), which the causal
-  trackers ask for. 132 = global root orientation 6D + the 21 local joint rotations 6D (first two columns), the
-  layout of ``jlm_env.pose``.
-* jlm also returns ``"stage1_pose"`` (B, W, 132) (the stage-1 regressor's pose) and ``"stage1_positions"``
-  (B, W, 22, 3) (stage-1 FK joint positions relative to the head, tracked joints replaced by the input's: the
-  target of the stage-1 loss); ``forward(x, token_mask=...)`` takes AvatarJLM's masked-training mask, bool
-  (B, W, 22) per joint or (B, W, 44) per token. Losses run their own FK on ``"pose"``; see ``policies.jlm``.
-
-Each model class has a ``config`` dataclass (class attribute ``config_class``) and is built with
-``Model(config)``; ``state_dict`` is the plain PyTorch one. Weight files are
-``torch.save({"config": asdict(cfg), "state_dict": sd, "tracker": name, ...})`` where ``name`` is the
-registry name (``"avatarposer"``, ``"agrol-mlp"``, ``"jlm"``); the released AvatarJLM checkpoint
-``{"params": state_dict}`` loads as ``jlm:paper``. :func:`save_weights` / :func:`load_tracker` do both.
-
-Trackers (:class:`Tracker`) turn a stream of 54-number observations into 132-number poses. ``act`` is
-streaming and causal (the current frame from itself and the previous ``window - 1`` frames, shorter windows
-at the start, as the references evaluate); ``predict`` gives the same numbers for a whole sequence, batched
-over windows. Offline (non-causal) windows are only an explicit option (``offline=True``). Head alignment
-(placing the body so its head meets the tracked head) is not the tracker's job: the harness does it with
-``jlm_env.pose.head_aligned_translation``.
+``act`` is streaming and causal (the current frame from itself and the previous ``window - 1`` frames,
+shorter windows at the start, as the references evaluate); ``predict`` gives the same numbers for a whole
+sequence, batched over windows. Offline (non-causal) windows are only an explicit option (``offline=True``).
 """
 
 from __future__ import annotations
 
 import contextlib
-from abc import ABC, abstractmethod
 from collections import deque
-from dataclasses import asdict
-from pathlib import Path
-from typing import Any, Iterator
+from collections.abc import Iterator
 
 import numpy as np
 import torch
 from torch import nn
 
 from jlm_env.pose import POSE_DIM
-from jlm_env.signals import SIGNAL_DIM
+from jlm_env.trackers import Tracker, check_observation, check_signals
 
 OUTPUT_FRAMES = ("all", "last")
-
-
-def check_observation(obs: np.ndarray, what: str = "observation") -> np.ndarray:
-    """A (54,) finite float observation, or a clear error."""
-    obs = np.asarray(obs, dtype=np.float32)
-    if obs.shape != (SIGNAL_DIM,):
-        raise ValueError(f"{what}: expected shape ({SIGNAL_DIM},), got {obs.shape}")
-    if not np.all(np.isfinite(obs)):
-        bad = np.flatnonzero(~np.isfinite(obs)).tolist()
-        raise ValueError(f"{what}: non-finite values at indices {bad}")
-    return obs
-
-
-def check_signals(signals: np.ndarray) -> np.ndarray:
-    """A (T, 54) finite float sequence with T >= 1, or an error naming the first bad frame."""
-    s = np.asarray(signals, dtype=np.float32)
-    if s.ndim != 2 or s.shape[1] != SIGNAL_DIM or s.shape[0] < 1:
-        raise ValueError(f"signals: expected shape (T, {SIGNAL_DIM}) with T >= 1, got {s.shape}")
-    finite = np.isfinite(s).all(axis=1)
-    if not finite.all():
-        raise ValueError(f"signals: non-finite values in frame {int(np.flatnonzero(~finite)[0])}")
-    return s
-
-
-class Tracker(ABC):
-    """Sparse signals -> body poses.
-
-    Attributes:
-        name: registry name (``"jlm:small"``, ``"avatarposer"``, ...).
-        window: frames the tracker looks at for one output frame.
-        causal: True when an output frame depends only on that frame and earlier ones.
-    """
-
-    name: str = "tracker"
-    window: int = 1
-    causal: bool = True
-
-    @abstractmethod
-    def reset(self) -> None:
-        """Forget the stream (start of a new sequence)."""
-
-    @abstractmethod
-    def act(self, observation: np.ndarray) -> np.ndarray:
-        """One streamed frame: (54,) observation -> (132,) float32 pose of that frame."""
-
-    def prime(self, history: np.ndarray) -> None:
-        """Feed past frames (k, 54) into the stream without asking for their poses (resuming a stream,
-        benchmarks). The next ``act`` then returns what it would after ``act`` on each of them."""
-        for frame in check_signals(history):
-            self.act(frame)
-
-    def predict(self, signals: np.ndarray) -> np.ndarray:
-        """A whole sequence: (T, 54) -> (T, 132) float32, the same numbers as ``reset()`` then ``act()`` on
-        every frame. Subclasses batch this; the default streams (and leaves the stream reset)."""
-        s = check_signals(signals)
-        self.reset()
-        out = np.stack([self.act(frame) for frame in s])
-        self.reset()
-        return out
-
-    def __repr__(self) -> str:
-        return f"{type(self).__name__}(name={self.name!r}, window={self.window}, causal={self.causal})"
 
 
 def full_precision(x: torch.Tensor) -> contextlib.AbstractContextManager:
@@ -157,7 +67,15 @@ class ModelTracker(Tracker):
         self.window, self.name, self.start = int(window), name, start
         self.offline, self.bf16, self.batch_size = offline, bf16, int(batch_size)
         self.causal = not offline
+        self.weights_digest = ""  # set by the registration that loaded the weights
         self._frames: deque[np.ndarray] = deque(maxlen=self.window)
+
+    @property
+    def fingerprint(self) -> str:
+        """Name, weight-file hash and precision: a result of other weights or another precision under the
+        same name is not reused."""
+        digest = f"@sha256:{self.weights_digest}" if self.weights_digest else ""
+        return f"{self.name}{digest}{'+bf16' if self.bf16 else ''}"
 
     @property
     def device(self) -> torch.device:
@@ -241,23 +159,3 @@ class ModelTracker(Tracker):
             for b, p in zip(group, poses):
                 out[b : b + W] = p  # a later (end-aligned) window overwrites the overlap
         return out
-
-
-# ---------------------------------------------------------------------------------------- weight files
-
-
-def save_weights(path: str | Path, model: nn.Module, tracker: str, **extra: Any) -> Path:
-    """Atomically write a weight file of the contract: config, state_dict, tracker name, extras."""
-    from jlm_env.io_utils import atomic_write
-
-    payload = {"config": asdict(model.config), "state_dict": model.state_dict(), "tracker": tracker, **extra}
-    return atomic_write(path, lambda f: torch.save(payload, f))
-
-
-def load_tracker(path: str | Path, device: str | torch.device = "cpu", **kwargs: Any) -> Tracker:
-    """A tracker from a weight file (ours, or the released AvatarJLM ``{"params": ...}`` checkpoint).
-    ``kwargs`` go to the tracker (``bf16``, ``batch_size``, ``offline``, ...)."""
-    from policies.registry import model_from_checkpoint, tracker_for_model
-
-    model, name = model_from_checkpoint(path, device=device)
-    return tracker_for_model(model, name, **kwargs)

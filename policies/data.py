@@ -1,6 +1,6 @@
 """Training windows cut from motion clips: signal in, pose/positions/contacts/floor out.
 
-A window of W signal frames needs W + 1 clip frames (signal frame t describes clip frame t + 1). Each
+A window of W signal frames needs W + 1 clip frames (the alignment of :mod:`jlm_env.pipeline`). Each
 batch is a pure function of (seed, rank, step): the sampler draws clips (weighted by their number of
 windows), random crops and augmentations from ``np.random.default_rng([seed, rank, step])``. The data
 "sampler state" is therefore just the step, which is what makes a resumed run draw exactly the batches
@@ -16,8 +16,8 @@ import numpy as np
 import torch
 
 from jlm_env.motion import MotionClip
+from jlm_env.pipeline import clip_signals, contacts_of, floor_of, target_frames
 from jlm_env.pose import rotations_to_pose
-from jlm_env.signals import sparse_signal
 from policies.augment import AugmentConfig, augment_clip, sample_augmentation
 
 #: Keys of a batch and their shapes (B = batch, W = window).
@@ -51,17 +51,14 @@ def window_arrays(clip: MotionClip) -> dict[str, np.ndarray]:
     """A whole clip (or clip slice) as training arrays, T - 1 frames (``BATCH_KEYS`` without the batch)."""
     if clip.num_frames < 2:
         raise ValueError(f"clip {clip.clip_id!r}: needs at least 2 frames, got {clip.num_frames}")
-    pos, glob = clip.joint_positions, clip.global_rotations
-    n = clip.num_frames - 1
-    contacts = np.zeros((n, 4), np.float32) if clip.contacts is None else clip.contacts[1:].astype(np.float32)
-    floor = clip.floor_height if clip.floor_height is not None else float(pos[1:, :, 2].min())
+    gt = target_frames(clip)
     return {
-        "signal": sparse_signal(glob, pos),
-        "pose": rotations_to_pose(clip.local_rotations[1:]),
-        "local": clip.local_rotations[1:].astype(np.float32),
-        "positions": pos[1:].astype(np.float32),
-        "contacts": contacts,
-        "floor": np.float32(floor),
+        "signal": clip_signals(clip),
+        "pose": rotations_to_pose(gt.local_rotations),
+        "local": gt.local_rotations.astype(np.float32),
+        "positions": gt.joint_positions.astype(np.float32),
+        "contacts": contacts_of(clip)[1:].astype(np.float32),
+        "floor": np.float32(floor_of(clip)),
         "offsets": clip.offsets.astype(np.float32),
     }
 

@@ -9,38 +9,49 @@ Read top to bottom:
    "EIF"), 45 in all, plus learned spatial and temporal embeddings;
 4. stage 2, per window: alternating post-norm spatial (the 45 tokens of a frame) and temporal (the frames
    of a token) transformer layers, the input token reset to its embedded value after every layer;
-5. the head: flatten 45 tokens -> Linear -> GroupNorm -> LeakyReLU -> Linear(132) per frame.
+5. the head: flatten 45 tokens -> Linear -> GroupNorm -> LeakyReLU -> Linear(132) per frame;
+6. streaming (:class:`JLMTracker`): parts 1-3 once per arriving frame, cached for the last ``window``
+   frames; each output runs the rest of the encoder on the cached window and the head for the output frame
+   only. ``predict`` does the same work batched, with the same numbers as ``act`` frame by frame (a test);
+7. the registration: configurations, loss, tracker and shipped weights, read by training and evaluation.
 
-Configurations (:func:`named_config`): ``paper`` is the released network exactly (parameter names and
+Configurations (:data:`CONFIGS`, named in the registration): ``paper`` is the released network exactly (parameter names and
 shapes of the released checkpoints, ``{"params": state_dict}`` loads with no missing or unexpected keys;
 the released 6D conversions); ``small`` is a CPU-real-time size. Parts 1-3 depend on one frame only, so the
-streaming tracker (``policies.streaming``) computes them once per frame; ``small`` also moves the temporal
+streaming tracker computes them once per frame; ``small`` also moves the temporal
 embedding after the first spatial layer so that this layer is per-frame work too (cached); ``paper`` adds
 both embeddings before the first layer, as released. ``small`` also starts both pose regressors at the rest
 pose (:func:`rest_pose_init`); ``paper`` keeps PyTorch's default initialisation.
 
 Under a bf16 autocast only the encoder (step 4) runs in bf16; the per-frame parts and the head stay fp32.
 
-Output of ``forward`` (see ``policies.base``): ``pose`` (B, W, 132), ``stage1_pose`` (B, W, 132),
+Output of ``forward`` (the contract of ``policies.registration``): ``pose`` (B, W, 132), ``stage1_pose`` (B, W, 132),
 ``stage1_positions`` (B, W, 22, 3).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from collections import deque
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
-from jlm_env.rotations import (Y_UP_TO_Z_UP, matrix_to_rot6d_torch, quat_to_matrix_torch, rot6d_to_matrix_raw_torch,
-                               rot6d_to_matrix_torch)  # fmt: skip
+from jlm_env.pose import POSE_DIM
+from jlm_env.rotations import Y_UP_TO_Z_UP
 from jlm_env.signals import SIGNAL_DIM
-from jlm_env.skeleton import HEAD, NUM_JOINTS, PARENTS, TRACKED, Skeleton, forward_kinematics_torch
-from policies.base import full_precision
+from jlm_env.skeleton import HEAD, NUM_JOINTS, PARENTS, TRACKED, Skeleton
+from policies import geometry
+from jlm_env.trackers import check_observation, check_signals
+from policies.base import ModelTracker, autocast, full_precision
 from policies.layers import encoder_layer_forward
+from policies.losses import jlm_loss
+from policies.registration import LearnedTracker
 
-POSE_DIM = NUM_JOINTS * 6  # 132
 NUM_TOKENS = 2 * NUM_JOINTS + 1  # 45: positions, rotations, input token (last)
 
 
@@ -76,18 +87,6 @@ CONFIGS: dict[str, AvatarJLMConfig] = {
 }
 
 
-def named_config(name: str, **overrides) -> AvatarJLMConfig:
-    """A named configuration (``paper``, ``small``), optionally with fields replaced."""
-    if name not in CONFIGS:
-        raise ValueError(f"unknown AvatarJLM configuration {name!r}; known: {sorted(CONFIGS)}")
-    return replace(CONFIGS[name], **overrides)
-
-
-def from_config(name: str, **overrides) -> "AvatarJLM":
-    """A freshly initialised AvatarJLM of a named configuration."""
-    return AvatarJLM(named_config(name, **overrides))
-
-
 # ----------------------------------------------------------------------------------------- the input
 
 
@@ -109,7 +108,7 @@ def released_fk_rotation(d6: torch.Tensor, eps: float = 1e-6) -> torch.Tensor:
     """The rotation the released FK applies for a raw 6D: ``[c1, c2, c1 x c2]`` -> quaternion by
     torchgeometry's four-case rule -> axis-angle -> SMPL Rodrigues, i.e. the matrix of the normalised
     quaternion. (The square root is clamped where the released code would give NaN.)"""
-    R = rot6d_to_matrix_raw_torch(d6)
+    R = geometry.rot6d_to_matrix_raw(d6)
     r = [[R[..., i, j] for j in range(3)] for i in range(3)]
     t0 = 1 + r[0][0] - r[1][1] - r[2][2]
     t1 = 1 - r[0][0] + r[1][1] - r[2][2]
@@ -126,7 +125,7 @@ def released_fk_rotation(d6: torch.Tensor, eps: float = 1e-6) -> torch.Tensor:
     t = torch.where(low_z, torch.where(x_gt_y, t0[..., None], t1[..., None]),
                     torch.where(x_lt_neg_y, t2[..., None], t3[..., None]))  # fmt: skip
     q = 0.5 * q / t.clamp_min(1e-12).sqrt()
-    return quat_to_matrix_torch(F.normalize(q, dim=-1))
+    return geometry.quat_to_matrix(F.normalize(q, dim=-1))
 
 
 def global_rotations(local: torch.Tensor) -> torch.Tensor:
@@ -217,7 +216,7 @@ def rest_pose_init(layer: nn.Linear, weight_scale: float = 0.1) -> None:
     rest[0] = torch.as_tensor(Y_UP_TO_Z_UP, dtype=torch.float32)
     with torch.no_grad():
         layer.weight.mul_(weight_scale)
-        layer.bias.copy_(matrix_to_rot6d_torch(rest).reshape(-1))
+        layer.bias.copy_(geometry.matrix_to_rot6d(rest).reshape(-1))
 
 
 # ---------------------------------------------------------------------------------------- the model
@@ -228,7 +227,6 @@ class AvatarJLM(nn.Module):
 
     output_frames = "all"
     config_class = AvatarJLMConfig
-    tracker_name = "jlm"
 
     def __init__(self, config: AvatarJLMConfig) -> None:
         super().__init__()
@@ -261,12 +259,12 @@ class AvatarJLM(nn.Module):
         pose = self.joint_regressor(static)
         d6 = pose.reshape(B, T, NUM_JOINTS, 6)
         if c.rot6d == "raw":  # as released: FK through axis-angle, global rotations from raw matrices
-            positions, _ = forward_kinematics_torch(released_fk_rotation(d6), None, self.offsets)
-            glob = global_rotations(rot6d_to_matrix_raw_torch(d6))
+            positions, _ = geometry.forward_kinematics(released_fk_rotation(d6), None, self.offsets)
+            glob = global_rotations(geometry.rot6d_to_matrix_raw(d6))
         else:
-            positions, glob = forward_kinematics_torch(rot6d_to_matrix_torch(d6), None, self.offsets)
+            positions, glob = geometry.forward_kinematics(geometry.rot6d_to_matrix(d6), None, self.offsets)
         positions = positions - positions[:, :, HEAD : HEAD + 1]
-        rotations = matrix_to_rot6d_torch(glob)
+        rotations = geometry.matrix_to_rot6d(glob)
         if c.replace_tracked:
             tracked_pos = x[..., 36:45].reshape(B, T, 3, 3)
             positions = positions.clone()
@@ -329,3 +327,85 @@ class AvatarJLM(nn.Module):
         with full_precision(x):
             pose = self.regress(features.float())
         return {"pose": pose, "stage1_pose": s1["pose"], "stage1_positions": s1["positions"]}
+
+
+# ----------------------------------------------------------------------------------------- streaming
+
+
+class JLMTracker(ModelTracker):
+    """Causal sliding-window AvatarJLM tracker with a per-frame cache (window: the model's own unless given,
+    41 for ``paper``, 21 for ``small``; growing windows at the start as the released evaluation does). Keyword
+    arguments as :class:`~policies.base.ModelTracker` (``bf16=True`` runs the encoder under bf16 autocast)."""
+
+    def __init__(self, model: AvatarJLM, window: int | None = None, name: str = "jlm", start: str = "grow",
+                 bf16: bool = False, batch_size: int = 32, frame_chunk: int = 512) -> None:  # fmt: skip
+        if not isinstance(model, AvatarJLM):
+            raise TypeError(f"JLMTracker needs an AvatarJLM model, got {type(model).__name__}")
+        window = model.config.window if window is None else window
+        if start != "grow":
+            raise ValueError("JLMTracker: AvatarJLM takes windows of any length; only start='grow' is supported")
+        if window > model.config.max_frames:
+            raise ValueError(f"JLMTracker: window {window} exceeds the model's {model.config.max_frames} frames")
+        super().__init__(model, window, name=name, start=start, bf16=bf16, batch_size=batch_size)
+        self.frame_chunk = int(frame_chunk)
+        self._cache: deque[torch.Tensor] = deque(maxlen=self.window)
+
+    def reset(self) -> None:
+        self._cache.clear()
+
+    def _frame_tokens(self, signals: torch.Tensor) -> torch.Tensor:
+        """(T, 54) -> (T, 45, D) per-frame tokens, in chunks of frames."""
+        parts = [self.model.frame_tokens(signals[None, a : a + self.frame_chunk].to(self.device))[0][0]
+                 for a in range(0, signals.shape[0], self.frame_chunk)]  # fmt: skip
+        return torch.cat(parts)
+
+    def _last_pose(self, windows: torch.Tensor) -> torch.Tensor:
+        """(B, w, 45, D) cached tokens -> (B, 132) float32 pose of each window's last frame. With ``bf16``
+        only the encoder runs under autocast: the per-frame parts (raw world positions in, the pose out)
+        stay in fp32, where bf16's 8-bit mantissa would cost millimetres for little time."""
+        with autocast(self.device, self.bf16):
+            features = self.model.encode(windows, last_only=True)
+        return self.model.regress(features.float())[:, -1].float().cpu()
+
+    def prime(self, history: np.ndarray) -> None:
+        s = torch.from_numpy(check_signals(history)[-self.window :])
+        with torch.inference_mode():
+            self._cache.extend(self._frame_tokens(s))
+
+    def act(self, observation: np.ndarray) -> np.ndarray:
+        obs = torch.from_numpy(check_observation(observation))
+        with torch.inference_mode():
+            self._cache.append(self._frame_tokens(obs[None])[0])
+            return self._last_pose(torch.stack(tuple(self._cache))[None])[0].numpy()
+
+    def predict(self, signals: np.ndarray) -> np.ndarray:
+        s = torch.from_numpy(check_signals(signals))
+        T, W = s.shape[0], self.window
+        out = np.empty((T, 132), dtype=np.float32)
+        with torch.inference_mode():
+            tokens = self._frame_tokens(s)
+            for t in range(min(W - 1, T)):  # growing windows at the start
+                out[t] = self._last_pose(tokens[None, : t + 1])[0].numpy()
+            if T >= W:
+                full = tokens.unfold(0, W, 1).permute(0, 3, 1, 2)  # (T-W+1, W, 45, D), a view
+                for a in range(0, full.shape[0], self.batch_size):
+                    chunk = full[a : a + self.batch_size].contiguous()
+                    out[a + W - 1 : a + W - 1 + chunk.shape[0]] = self._last_pose(chunk).numpy()
+        return out
+
+
+# ----------------------------------------------------------------------------------------- registration
+
+
+def released_checkpoint(ckpt: dict[str, Any]) -> tuple[str, dict[str, torch.Tensor]] | None:
+    """The released training's ``{"params": state_dict}`` checkpoint -> ("paper", its state dict)."""
+    if "params" in ckpt and "state_dict" not in ckpt:
+        return "paper", ckpt["params"]
+    return None
+
+
+REGISTRATION = LearnedTracker(
+    name="jlm", summary="AvatarJLM (ICCV 2023): joint-level tokens, spatial/temporal transformer",
+    demo_rank=3, model=AvatarJLM, configs=("small", "paper"), config_presets=CONFIGS,
+    loss=jlm_loss, tracker=JLMTracker, weights_files={"small": "jlm.pt"}, foreign_checkpoint=released_checkpoint,
+)  # fmt: skip

@@ -1,4 +1,4 @@
-"""Training losses of AvatarJLM, AvatarPoser and AGRoL (conventions.md sections 8 and 9).
+"""Training losses of AvatarJLM, AvatarPoser and AGRoL (docs/conventions.md sections 8 and 9).
 
 Every term is its own pure function of tensors; the paper's weights are the defaults of
 :class:`JLMLossWeights`. Predicted global positions come from FK without translation followed by head
@@ -13,14 +13,14 @@ label is set; hand alignment compares the global wrist positions.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable, Mapping
+from collections.abc import Mapping
 
 import torch
 import torch.nn.functional as F
 
-from jlm_env.rotations import rot6d_to_matrix_torch
 from jlm_env.signals import POS
-from jlm_env.skeleton import HANDS, HEAD, NUM_JOINTS, TOES, forward_kinematics_torch
+from jlm_env.skeleton import HANDS, HEAD, NUM_JOINTS, TOES
+from policies import geometry
 
 Tensor = torch.Tensor
 #: Columns of the (.., 4) contact labels (joints 7, 8, 10, 11) that belong to the toes 10, 11.
@@ -36,7 +36,7 @@ def pose_to_local(pose: Tensor) -> Tensor:
     """(..., 132) -> (..., 22, 3, 3) by Gram-Schmidt."""
     if pose.shape[-1] != NUM_JOINTS * 6:
         raise ValueError(f"a pose has 132 numbers, got last dimension {pose.shape[-1]}")
-    return rot6d_to_matrix_torch(pose.reshape(pose.shape[:-1] + (NUM_JOINTS, 6)))
+    return geometry.rot6d_to_matrix(pose.reshape(pose.shape[:-1] + (NUM_JOINTS, 6)))
 
 
 def _per_frame_offsets(offsets: Tensor, lead: torch.Size) -> Tensor:
@@ -49,7 +49,7 @@ def _per_frame_offsets(offsets: Tensor, lead: torch.Size) -> Tensor:
 def root_relative_positions(pose: Tensor, offsets: Tensor) -> Tensor:
     """FK of a pose with the pelvis at the origin: (B, [W,] 132), (B, 22, 3) -> (B, [W,] 22, 3)."""
     local = pose_to_local(pose.float())
-    pos, _ = forward_kinematics_torch(local, None, _per_frame_offsets(offsets.float(), pose.shape[:-1]))
+    pos, _ = geometry.forward_kinematics(local, None, _per_frame_offsets(offsets.float(), pose.shape[:-1]))
     return pos
 
 
@@ -130,7 +130,7 @@ def foot_height_loss(pred_global: Tensor, floor: Tensor, contacts: Tensor) -> Te
 
 @dataclass(frozen=True)
 class JLMLossWeights:
-    """AvatarJLM's loss weights (conventions.md section 8)."""
+    """AvatarJLM's loss weights (docs/conventions.md section 8)."""
 
     stage1_positions: float = 1.0
     root: float = 0.02
@@ -229,17 +229,6 @@ def agrol_loss(outputs: Mapping[str, Tensor], t: Targets, rotation: float = 1.0,
              "positions": positions * F.mse_loss(rr, t.root_relative),
              "velocity": velocity * F.mse_loss(pose[:, 1:] - pose[:, :-1], t.pose[:, 1:] - t.pose[:, :-1])}
     return sum(terms.values()), terms
-
-
-LossFn = Callable[[Mapping[str, Tensor], Targets], tuple[Tensor, dict[str, Tensor]]]
-LOSSES: dict[str, LossFn] = {"jlm": jlm_loss, "avatarposer": avatarposer_loss, "agrol-mlp": agrol_loss}
-
-
-def loss_for(tracker: str) -> LossFn:
-    """The training loss of a tracker by registry name."""
-    if tracker not in LOSSES:
-        raise ValueError(f"no training loss for tracker {tracker!r}; known: {sorted(LOSSES)}")
-    return LOSSES[tracker]
 
 
 def random_token_mask(batch: int, window: int, generator: torch.Generator, per_frame: int = 2,

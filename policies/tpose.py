@@ -10,12 +10,10 @@ from __future__ import annotations
 import numpy as np
 
 from jlm_env.pose import rotations_to_pose
-from jlm_env.rotations import Y_UP_TO_Z_UP
+from jlm_env.rotations import Y_UP_TO_Z_UP, rot6d_to_matrix
 from jlm_env.signals import ROT
-from jlm_env.rotations import rot6d_to_matrix
 from jlm_env.skeleton import NUM_JOINTS
-
-from policies.base import Tracker, check_observation, check_signals
+from jlm_env.trackers import FixedTracker, Tracker, check_observation, check_signals
 
 
 def heading(head_rotation: np.ndarray) -> np.ndarray:
@@ -57,3 +55,7 @@ class TPoseTracker(Tracker):
 
     def predict(self, signals: np.ndarray) -> np.ndarray:
         return tpose_poses(check_signals(signals))
+
+
+REGISTRATION = FixedTracker(name="tpose", summary="the rest pose turned to the head's heading (no learning)",
+                            demo_rank=0, factory=TPoseTracker)

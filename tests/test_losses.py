@@ -9,7 +9,7 @@ import torch
 from policies.augment import AugmentConfig
 from policies.data import WindowBatches, WindowConfig
 from policies.losses import (JLMLossWeights, agrol_loss, avatarposer_loss, foot_contact_loss,
-                             head_aligned_positions, jlm_loss, loss_for, make_targets, penetration_loss,
+                             head_aligned_positions, jlm_loss, make_targets, penetration_loss,
                              random_token_mask, root_relative_positions, velocity_loss)  # fmt: skip
 from tests.conftest import make_synthetic_clip
 
@@ -54,8 +54,8 @@ def test_wrong_prediction_gives_positive_differentiable_loss(batch: dict[str, to
     gen = torch.Generator().manual_seed(0)
     pose = (batch["pose"] + 0.3 * torch.randn(batch["pose"].shape, generator=gen)).requires_grad_(True)
     out = {"pose": pose, "stage1_pose": pose, "stage1_positions": torch.zeros_like(t.positions)}
-    for name in ("jlm", "agrol-mlp"):
-        total, terms = loss_for(name)(out, t)
+    for loss in (jlm_loss, agrol_loss):
+        total, terms = loss(out, t)
         assert total.item() > 0.1 and torch.isfinite(total.detach())
         pose.grad = None
         total.backward()
@@ -100,8 +100,3 @@ def test_random_token_mask_masks_two_untracked_joints_per_frame() -> None:
     assert m.shape == (3, 5, 22)
     np.testing.assert_array_equal(m.sum(-1).numpy(), 2)
     assert not m[..., [15, 20, 21]].any()
-
-
-def test_unknown_tracker_loss_is_a_clear_error() -> None:
-    with pytest.raises(ValueError, match="no training loss"):
-        loss_for("nope")

@@ -13,7 +13,7 @@ from jlm_env.signals import sparse_signal
 from policies.agrol_mlp import AgrolMLP, AgrolMLPConfig
 from policies.avatarposer import AvatarPoser, AvatarPoserConfig
 from policies.base import ModelTracker
-from policies.registry import build_model, tracker_for_model
+from policies.registration import build_model, tracker_for_model
 from policies.tpose import TPoseTracker, heading
 from tests.conftest import make_synthetic_clip
 

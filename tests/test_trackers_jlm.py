@@ -10,13 +10,13 @@ import pytest
 import roma
 import torch
 
-from jlm_env.rotations import Y_UP_TO_Z_UP, axis_angle_to_matrix, rot6d_to_matrix_raw_torch, rot6d_to_matrix_torch
+from jlm_env.rotations import Y_UP_TO_Z_UP, axis_angle_to_matrix
 from jlm_env.signals import expand_to_full, sparse_signal
-from jlm_env.skeleton import HEAD, TRACKED, forward_kinematics_torch
+from jlm_env.skeleton import HEAD, TRACKED
+from policies import geometry
 from policies.base import ModelTracker
-from policies.jlm import AvatarJLM, expand_signal, from_config, named_config, released_fk_rotation
-from policies.registry import make_tracker
-from policies.streaming import JLMTracker
+from policies.jlm import REGISTRATION as JLM, AvatarJLM, JLMTracker, expand_signal, released_fk_rotation
+from jlm_env.trackers import make_tracker
 from tests.conftest import make_synthetic_clip
 
 torch.set_num_threads(1)
@@ -40,14 +40,14 @@ def signals(num_frames: int, seed: int = 0) -> np.ndarray:
 @pytest.fixture(scope="module")
 def paper() -> AvatarJLM:
     torch.manual_seed(0)
-    return from_config("paper").eval()
+    return JLM.build_model("paper").eval()
 
 
 def tiny(**overrides) -> AvatarJLM:
     """The paper's structure (raw 6D, both embeddings before the first layer) at a test size."""
     torch.manual_seed(1)
     kw = dict(static_dim=32, regressor_dim=32, token_dim=16, nhead=2, ff_dim=32, num_blocks=2, head_dim=16)
-    return AvatarJLM(named_config("paper", **{**kw, **overrides})).eval()
+    return AvatarJLM(JLM.model_config("paper", **{**kw, **overrides})).eval()
 
 
 # ------------------------------------------------------------------ the released computation, restated
@@ -77,7 +77,7 @@ def tgm_quaternion(R: torch.Tensor, eps: float = 1e-6) -> torch.Tensor:
 def released_fk_matrix(d6: torch.Tensor) -> torch.Tensor:
     """6D -> raw matrix -> tgm quaternion -> axis-angle -> Rodrigues (the SMPL body model's path)."""
     shape = d6.shape[:-1]
-    q = tgm_quaternion(rot6d_to_matrix_raw_torch(d6.reshape(-1, 6)))
+    q = tgm_quaternion(geometry.rot6d_to_matrix_raw(d6.reshape(-1, 6)))
     aa = roma.unitquat_to_rotvec(torch.cat([q[:, 1:], q[:, :1]], -1) / q.norm(dim=-1, keepdim=True))
     return roma.rotvec_to_rotmat(aa).reshape(shape + (3, 3))
 
@@ -96,9 +96,9 @@ def released_forward(model: AvatarJLM, x: torch.Tensor) -> tuple[torch.Tensor, t
     p1 = model.joint_regressor.regressor(static)
     d6 = p1.reshape(B, T, 22, 6)
     fk_rot = released_fk_matrix(d6) if c.rot6d == "raw" else None
-    pos, _ = forward_kinematics_torch(fk_rot, None, model.offsets)
+    pos, _ = geometry.forward_kinematics(fk_rot, None, model.offsets)
     rel = (pos - pos[:, :, HEAD : HEAD + 1]).clone()
-    loc = rot6d_to_matrix_raw_torch(d6).reshape(B * T, 22, 3, 3)
+    loc = geometry.rot6d_to_matrix_raw(d6).reshape(B * T, 22, 3, 3)
     glob = loc.clone()
     for j, parent in enumerate((-1, 0, 0, 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 9, 9, 12, 13, 14, 16, 17, 18, 19)):
         if parent >= 0:
@@ -136,7 +136,7 @@ def test_paper_state_dict_is_the_official_layout(paper: AvatarJLM, tmp_path: Pat
     # A random state dict in the official layout loads strictly, directly and as a released checkpoint.
     gen = torch.Generator().manual_seed(3)
     sd = {k: torch.randn(shape, generator=gen) * 0.02 for k, shape in layout.items()}
-    model = AvatarJLM(named_config("paper"))
+    model = AvatarJLM(JLM.model_config("paper"))
     model.load_state_dict(sd, strict=True)
     path = tmp_path / "released.pth"
     torch.save({"params": sd}, path)
@@ -198,7 +198,7 @@ def test_expand_signal_matches_numpy() -> None:
 
 
 def test_stage1_replaces_tracked_joints() -> None:
-    model = from_config("small").eval()
+    model = JLM.build_model("small").eval()
     s = signals(3)
     with torch.no_grad():
         out = model(torch.from_numpy(s)[None])
@@ -211,7 +211,7 @@ def test_stage1_replaces_tracked_joints() -> None:
 
 def _angles_from_rest(pose: torch.Tensor) -> np.ndarray:
     """Degrees between each local rotation of (..., 132) poses and the identity (root excluded)."""
-    R = rot6d_to_matrix_torch(pose.reshape(-1, 22, 6))[:, 1:]
+    R = geometry.rot6d_to_matrix(pose.reshape(-1, 22, 6))[:, 1:]
     cos = (R.diagonal(dim1=-2, dim2=-1).sum(-1) - 1) / 2
     return np.degrees(np.arccos(np.clip(cos.numpy(), -1, 1)))
 
@@ -219,19 +219,19 @@ def _angles_from_rest(pose: torch.Tensor) -> np.ndarray:
 def test_small_starts_at_the_rest_pose_and_paper_keeps_the_released_init() -> None:
     torch.manual_seed(0)
     x = torch.from_numpy(signals(8))[None]
-    small, paper_like = from_config("small").eval(), from_config("small", rest_pose_init=False).eval()
+    small, paper_like = JLM.build_model("small").eval(), JLM.build_model("small", rest_pose_init=False).eval()
     with torch.no_grad():
         out, plain = small(x), paper_like(x)
     assert _angles_from_rest(out["pose"]).max() < 15 and _angles_from_rest(out["stage1_pose"]).max() < 15
-    R0 = rot6d_to_matrix_torch(out["pose"][0, :, :6]).numpy()
+    R0 = geometry.rot6d_to_matrix(out["pose"][0, :, :6]).numpy()
     assert np.allclose(R0, Y_UP_TO_Z_UP, atol=0.1)  # the root starts upright
     assert _angles_from_rest(plain["pose"]).mean() > 30  # PyTorch's default init: far from any pose
-    assert named_config("small").rest_pose_init and not named_config("paper").rest_pose_init
+    assert JLM.model_config("small").rest_pose_init and not JLM.model_config("paper").rest_pose_init
 
 
 def test_small_streaming_equals_batched_and_forward() -> None:
     torch.manual_seed(0)
-    model = from_config("small").eval()
+    model = JLM.build_model("small").eval()
     s = signals(50, seed=7)
     tracker = JLMTracker(model, window=41, name="jlm:small", batch_size=4)
     streamed = np.stack([tracker.act(f) for f in s])
@@ -245,7 +245,7 @@ def test_small_streaming_equals_batched_and_forward() -> None:
 
 def test_small_bf16_stays_close_to_fp32() -> None:
     torch.manual_seed(0)
-    model = from_config("small").eval()
+    model = JLM.build_model("small").eval()
     s = signals(45, seed=8)
     fp32 = JLMTracker(model, window=41).predict(s)
     bf16_tracker = JLMTracker(model, window=41, bf16=True)
@@ -258,7 +258,7 @@ def test_small_bf16_stays_close_to_fp32() -> None:
 
 @pytest.mark.parametrize("config", ["small", "tiny-paper"])
 def test_forward_backward_reaches_every_parameter(config: str) -> None:
-    model = from_config("small") if config == "small" else tiny()
+    model = JLM.build_model("small") if config == "small" else tiny()
     model.train()
     x = torch.from_numpy(np.stack([signals(8, seed=1), signals(8, seed=2)]))
     mask = torch.zeros(2, 8, 22, dtype=torch.bool)
@@ -272,7 +272,7 @@ def test_forward_backward_reaches_every_parameter(config: str) -> None:
 
 
 def test_token_mask_changes_the_output_and_is_checked() -> None:
-    model = from_config("small").eval()
+    model = JLM.build_model("small").eval()
     x = torch.from_numpy(signals(5))[None]
     mask = torch.zeros(1, 5, 44, dtype=torch.bool)
     mask[:, :, 0] = True
@@ -283,10 +283,10 @@ def test_token_mask_changes_the_output_and_is_checked() -> None:
 
 
 def test_bad_input_is_refused() -> None:
-    model = from_config("small")
+    model = JLM.build_model("small")
     with pytest.raises(ValueError, match="54"):
         model(torch.zeros(1, 4, 50))
     with pytest.raises(ValueError, match="temporal embedding"):
         model.encode(torch.zeros(1, 201, 45, model.config.token_dim))
     with pytest.raises(ValueError, match="configuration"):
-        from_config("huge")
+        JLM.build_model("huge")

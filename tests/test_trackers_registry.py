@@ -1,4 +1,4 @@
-"""Tracker specs: built-ins, shipped/explicit weights, module:Class, entry points; weight files."""
+"""Tracker specs: registered trackers, shipped/explicit weights, module:NAME, entry points; weight files."""
 
 from __future__ import annotations
 
@@ -9,11 +9,13 @@ import numpy as np
 import pytest
 import torch
 
+from jlm_env import trackers as catalogue
 from jlm_env.signals import sparse_signal
-from policies import registry
-from policies.base import ModelTracker, Tracker, load_tracker, save_weights
-from policies.registry import available_trackers, build_model, make_tracker
-from policies.streaming import JLMTracker
+from jlm_env.trackers import Tracker, available_trackers, demo_trackers, make_tracker
+from policies import registration
+from policies.base import ModelTracker
+from policies.jlm import JLMTracker
+from policies.registration import build_model, load_tracker, save_weights, tracker_for_model
 from policies.tpose import TPoseTracker
 from tests.conftest import make_synthetic_clip
 
@@ -28,13 +30,14 @@ def signals(num_frames: int) -> np.ndarray:
 @pytest.fixture
 def no_shipped_weights(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> Path:
     folder = tmp_path / "weights"
-    monkeypatch.setattr(registry, "WEIGHTS_DIR", folder)
+    monkeypatch.setattr(registration, "WEIGHTS_DIR", folder)
     return folder
 
 
 def test_available_trackers_lists_builtins() -> None:
     names = available_trackers()
     assert {"tpose", "avatarposer", "agrol-mlp", "jlm", "jlm:paper", "jlm:small"} <= set(names)
+    assert demo_trackers() == ["tpose", "avatarposer", "agrol-mlp", "jlm"]  # declaration order
 
 
 def test_builtin_tpose_and_unknown_specs() -> None:
@@ -50,17 +53,18 @@ def test_builtin_tpose_and_unknown_specs() -> None:
 def test_missing_weights_say_how_to_get_them(no_shipped_weights: Path) -> None:
     with pytest.raises(FileNotFoundError, match="--weights.*jlm-env train"):
         make_tracker("avatarposer")
-    with pytest.raises(FileNotFoundError, match="jlm-small.pt"):
-        make_tracker("jlm:small")
-    with pytest.raises(FileNotFoundError, match="jlm.pt"):
-        make_tracker("jlm")
+    for spec in ("jlm:small", "jlm"):  # the shipped small configuration's file
+        with pytest.raises(FileNotFoundError, match="jlm.pt"):
+            make_tracker(spec)
+    with pytest.raises(FileNotFoundError, match="jlm-paper.pt"):
+        make_tracker("jlm:paper")
 
 
 def test_shipped_weights_are_found_by_name(no_shipped_weights: Path) -> None:
     torch.manual_seed(0)
     model = build_model("jlm:small")
-    save_weights(no_shipped_weights / "jlm-small.pt", model, "jlm", iterations=0)
-    for spec in ("jlm:small", "jlm"):  # plain "jlm" falls back to the small file when jlm.pt is absent
+    save_weights(no_shipped_weights / "jlm.pt", model, "jlm", iterations=0)
+    for spec in ("jlm:small", "jlm"):
         tracker = make_tracker(spec, bf16=False, batch_size=5)
         assert isinstance(tracker, JLMTracker) and tracker.batch_size == 5 and tracker.name == spec
     with pytest.raises(ValueError, match="holds weights of tracker 'jlm:small', not 'jlm:paper'"):
@@ -69,8 +73,6 @@ def test_shipped_weights_are_found_by_name(no_shipped_weights: Path) -> None:
     s = signals(6)
     expected = JLMTracker(model.eval()).predict(s)
     assert JLMTracker(model).window == model.config.window == 21  # the model's own window by default
-    assert np.allclose(make_tracker("jlm:small").predict(s), expected, atol=1e-6)
-    (no_shipped_weights / "jlm-small.pt").rename(no_shipped_weights / "jlm.pt")  # the shipped layout
     assert np.allclose(make_tracker("jlm:small").predict(s), expected, atol=1e-6)
 
 
@@ -109,10 +111,10 @@ def test_module_class_spec() -> None:
         make_tracker("policies.tpose:Nope")
     with pytest.raises(ValueError, match="cannot import"):
         make_tracker("no_such_package.mod:Thing")
-    with pytest.raises(TypeError, match="takes no weights"):
+    with pytest.raises(ValueError, match="takes no weights"):
         make_tracker("policies.tpose:TPoseTracker", weights="w.pt")
-    with pytest.raises(TypeError, match="not a policies.base.Tracker"):
-        make_tracker("policies.registry:available_trackers")
+    with pytest.raises(TypeError, match="not a jlm_env.trackers.Tracker"):
+        make_tracker("jlm_env.trackers:available_trackers")
 
 
 class _Plugin(Tracker):
@@ -131,11 +133,12 @@ class _Plugin(Tracker):
 
 
 def test_entry_point_spec(monkeypatch: pytest.MonkeyPatch) -> None:
-    eps = [metadata.EntryPoint(name="my-plugin", value=f"{__name__}:_Plugin", group=registry.ENTRY_POINT_GROUP),
-           metadata.EntryPoint(name="broken", value="no_such_pkg:X", group=registry.ENTRY_POINT_GROUP)]
+    group = catalogue.ENTRY_POINT_GROUP
+    eps = [metadata.EntryPoint(name="my-plugin", value=f"{__name__}:_Plugin", group=group),
+           metadata.EntryPoint(name="broken", value="no_such_pkg:X", group=group)]
     real = metadata.entry_points
-    monkeypatch.setattr(registry.metadata, "entry_points",
-                        lambda group=None: eps if group == registry.ENTRY_POINT_GROUP else real(group=group))
+    monkeypatch.setattr(catalogue.metadata, "entry_points", lambda group=None: eps if group == catalogue.ENTRY_POINT_GROUP
+                        else real(group=group))  # fmt: skip
     assert "my-plugin" in available_trackers()
     tracker = make_tracker("my-plugin", weights="w.pt", device="cpu", scale=2.0)
     assert isinstance(tracker, _Plugin) and tracker.weights == "w.pt" and tracker.scale == 2.0
@@ -145,10 +148,15 @@ def test_entry_point_spec(monkeypatch: pytest.MonkeyPatch) -> None:
 
 
 def test_installed_entry_points_load() -> None:
-    """Whatever the installed packages register in the group must resolve to trackers."""
-    for ep in metadata.entry_points(group=registry.ENTRY_POINT_GROUP):
-        if not registry.is_builtin(ep.name):
-            assert callable(ep.load()), ep
+    """Whatever the installed packages register in the group resolves to a registration named after it."""
+    for ep in metadata.entry_points(group=catalogue.ENTRY_POINT_GROUP):
+        assert catalogue.find_registration(ep.name).name in (ep.name, ep.value), ep
+
+
+def test_export_dtype_lists_agree() -> None:
+    from policies import train_cli
+
+    assert train_cli.EXPORT_DTYPES == registration.EXPORT_DTYPES
 
 
 def test_build_model_checks_overrides() -> None:
@@ -157,6 +165,8 @@ def test_build_model_checks_overrides() -> None:
         build_model("avatarposer", colour=1)
     with pytest.raises(ValueError, match="no named configurations"):
         build_model("avatarposer:big")
+    with pytest.raises(ValueError, match="not trainable"):
+        build_model("tpose")
 
 
 def test_model_tracker_validates() -> None:
@@ -182,7 +192,7 @@ def test_prime_resumes_a_stream(spec: str) -> None:
         make = TPoseTracker
     else:
         model = build_model(spec).eval()
-        make = lambda: registry.tracker_for_model(model, spec)  # noqa: E731
+        make = lambda: tracker_for_model(model, spec)  # noqa: E731
     streamed = make()
     expected = [streamed.act(f) for f in s][-1]
     primed = make()

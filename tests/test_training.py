@@ -13,9 +13,10 @@ import torch
 import torch.multiprocessing as mp
 
 from jlm_env.cli import build_parser
-from policies.registry import make_tracker
+from jlm_env.trackers import make_tracker
 from policies.jlm import AvatarJLMConfig
-from policies.train import TrainConfig, parse_model_options, train
+from policies.train import train
+from policies.train_config import TrainConfig, parse_model_options
 from tests.conftest import make_synthetic_clip
 
 torch.set_num_threads(1)
@@ -163,7 +164,7 @@ def test_jlm_trains_with_masked_tokens_and_bf16(tmp_path: Path) -> None:
 
 
 def test_half_precision_export_loads_and_predicts_almost_the_same(tmp_path: Path) -> None:
-    from policies.train import export_weights
+    from policies.registration import export_weights
 
     clips = _clips()
     train(_cfg(tmp_path / "h", steps=2), clips, clips[:1], progress=False)
