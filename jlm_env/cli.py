@@ -1,18 +1,21 @@
-"""The ``jlm-env`` command. Each sub-command lives beside the code it drives and registers itself here
-through a ``register(subparsers)`` function, so this file only lists them."""
+"""The ``jlm-env`` command. Each sub-command lives beside the code it drives and adds its parsers through a
+``register(subparsers)`` function: the core's own are listed here; other packages (this project's trackers
+among them: ``jlm-env train``) add theirs as entry points of group ``jlm_env.commands``. Building the parser
+imports no torch, so ``jlm-env --help`` is fast."""
 
 from __future__ import annotations
 
 import argparse
 import importlib
 import sys
+from importlib import metadata
 
-#: sub-command module -> the function that adds its parsers.
-SUBCOMMANDS: tuple[str, ...] = (
+#: The core's sub-command modules.
+CORE_SUBCOMMANDS: tuple[str, ...] = (
     "jlm_env.data.cli",  # data import / data info
-    "policies.train",  # train
     "jlm_env.evaluation.cli",  # evaluate / render / demo
 )
+ENTRY_POINT_GROUP = "jlm_env.commands"
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -22,14 +25,10 @@ def build_parser() -> argparse.ArgumentParser:
         "trackers, and evaluate them with kinematic and MuJoCo physics metrics.",
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    for name in SUBCOMMANDS:
-        try:
-            module = importlib.import_module(name)
-        except ModuleNotFoundError as err:
-            if err.name != name:
-                raise
-            continue
-        module.register(sub)
+    for name in CORE_SUBCOMMANDS:
+        importlib.import_module(name).register(sub)
+    for ep in metadata.entry_points(group=ENTRY_POINT_GROUP):
+        ep.load()(sub)
     return parser
 
 

@@ -9,6 +9,7 @@ import json
 import numpy as np
 import pytest
 
+from jlm_env import pipeline
 from jlm_env.evaluation import harness
 from jlm_env.evaluation.results import (ACKNOWLEDGEMENT, GROUND_TRUTH, RunConfigMismatch, RunFolder,
                                         metrics_document, per_clip_csv, summary_markdown)  # fmt: skip
@@ -37,7 +38,7 @@ def test_head_alignment_puts_the_head_on_the_tracker(synthetic_clip):
 
 
 def test_lag_tracker_act_matches_predict(synthetic_clip):
-    signals = harness.clip_signals(synthetic_clip)
+    signals = pipeline.clip_signals(synthetic_clip)
     tracker = LagTracker()
     batched = harness.predict_batched(tracker, signals)
     tracker.reset()
@@ -51,7 +52,7 @@ def test_wrong_pose_shape_is_refused(synthetic_clip):
             return np.zeros((len(signals), 131), dtype=np.float32)
 
     with pytest.raises(ValueError, match="132"):
-        harness.predict_batched(Bad(), harness.clip_signals(synthetic_clip))
+        harness.predict_batched(Bad(), pipeline.clip_signals(synthetic_clip))
 
 
 def _run(tmp_path, trackers, clips):

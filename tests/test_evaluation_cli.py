@@ -40,20 +40,24 @@ def test_missing_weights_fail_unless_skipped(tmp_path, capsys):
 
 
 def test_tracker_fingerprint_follows_the_weight_file(tmp_path):
-    w = tmp_path / "w.pt"
-    w.write_bytes(b"one")
-    first = ecli.tracker_fingerprint("avatarposer", str(w))
-    w.write_bytes(b"two")
-    assert first.startswith("avatarposer@sha256:") and ecli.tracker_fingerprint("avatarposer", str(w)) != first
-    assert ecli.tracker_fingerprint("tpose", None) == "tpose"
+    import torch
+
+    from jlm_env.trackers import make_tracker
+    from policies.registration import build_model, save_weights
+
+    torch.manual_seed(0)
+    w = save_weights(tmp_path / "w.pt", build_model("avatarposer", num_layers=1), "avatarposer")
+    first = make_tracker("avatarposer", weights=w).fingerprint
+    save_weights(w, build_model("avatarposer", num_layers=1), "avatarposer", note="other weights")
+    assert first.startswith("avatarposer@sha256:") and make_tracker("avatarposer", weights=w).fingerprint != first
+    assert make_tracker("tpose").fingerprint == "tpose"
 
 
 def test_bf16_runs_learned_trackers_in_bf16_and_keeps_their_results_apart(shared_data, tmp_path):
     assert build_parser().parse_args(["evaluate", "--tracker", "jlm", "--bf16"]).bf16
     trackers, _ = ecli.build_trackers(["tpose", "avatarposer"], {}, "cpu", skip_missing=False, bf16=True)
-    assert trackers["avatarposer"].bf16 and not hasattr(trackers["tpose"], "bf16")
-    assert ecli.tracker_fingerprint("avatarposer", None, bf16=True).endswith("+bf16")
-    assert ecli.tracker_fingerprint("tpose", None, bf16=True) == "tpose"
+    assert trackers["avatarposer"].bf16 and not trackers["tpose"].bf16
+    assert trackers["avatarposer"].fingerprint.endswith("+bf16") and trackers["tpose"].fingerprint == "tpose"
     docs = {}
     for bf16 in (False, True):  # the same folder: the bf16 run must not reuse the fp32 clip results
         req = ecli.EvaluationRequest(trackers=["avatarposer"], out=tmp_path / "run", clips=["09_10"], max_frames=60,

@@ -12,6 +12,7 @@ from conftest import make_synthetic_clip
 from test_evaluation_helpers import LagTracker
 
 from jlm_env.envs.render import GT_RGBA, BodyRenderer, error_colors
+from jlm_env import pipeline
 from jlm_env.evaluation import harness, plots, video
 from jlm_env.evaluation.report import ClipVideo, build_report, write_report
 from jlm_env.evaluation.results import ACKNOWLEDGEMENT, RunFolder, metrics_document
@@ -104,9 +105,9 @@ def test_comparison_video_files(tmp_path, small_run):
     _, clips, _, _ = small_run
     clip = clips[0]
     motion, _ = harness.tracker_motion(LagTracker(), clip)
-    gt = harness.target_frames(clip)
+    gt = pipeline.target_frames(clip)
     mp4, gif = tmp_path / "v.mp4", tmp_path / "v.gif"
-    video.render_comparison(gt, motion, harness.floor_of(clip), clip.fps, mp4, gif,
+    video.render_comparison(gt, motion, pipeline.floor_of(clip), clip.fps, mp4, gif,
                             max_seconds=0.5, size=160, title=clip.clip_id, pred_name="lag")
     frames = imageio.mimread(mp4, format="FFMPEG")
     assert len(frames) == 10 and frames[0].shape == (160, 320, 3)  # 0.5 s at 20 fps, two panels
@@ -120,9 +121,9 @@ def test_comparison_video_files(tmp_path, small_run):
 
 def test_comparison_video_colours_a_large_error_red(tmp_path):
     clip = make_synthetic_clip(40, seed=3)
-    gt = harness.target_frames(clip)
+    gt = pipeline.target_frames(clip)
     lifted = gt.with_(root_translation=gt.root_translation + [0.0, 0.0, 0.7])  # 70 cm error at every joint
-    floor = harness.floor_of(clip)
+    floor = pipeline.floor_of(clip)
     mp4 = tmp_path / "lifted.mp4"
     video.render_comparison(gt, lifted, floor, clip.fps, mp4, max_seconds=0.5, size=160, pred_name="lifted")
     frames = imageio.mimread(mp4, format="FFMPEG")

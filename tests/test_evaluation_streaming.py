@@ -11,7 +11,8 @@ from test_evaluation_helpers import LagTracker
 
 from jlm_env.evaluation import harness
 from jlm_env.evaluation.results import RunFolder
-from policies.registry import build_model, make_tracker, tracker_for_model
+from jlm_env.trackers import make_tracker
+from policies.registration import build_model, tracker_for_model
 
 
 def _both_modes(tmp_path, tracker, clip):

@@ -12,6 +12,7 @@ import pytest
 from conftest import make_synthetic_clip
 from test_evaluation_helpers import LagTracker
 
+from jlm_env import pipeline
 from jlm_env.evaluation import harness, video
 from jlm_env.evaluation.report import ClipVideo, build_report
 from jlm_env.evaluation.results import ACKNOWLEDGEMENT, RunFolder, metrics_document
@@ -43,7 +44,7 @@ def _report(root: Path) -> Path:
     doc = metrics_document(evs, protocol="synthetic", split="test", mode="batched", created="now", git_commit="x")
     clip = clips[0]
     motion, _ = harness.tracker_motion(LagTracker(), clip)
-    video.render_comparison(harness.target_frames(clip), motion, harness.floor_of(clip), clip.fps,
+    video.render_comparison(pipeline.target_frames(clip), motion, pipeline.floor_of(clip), clip.fps,
                             root / "videos/a.mp4", root / "videos/a.gif", max_seconds=0.5, size=160)
     vids = [ClipVideo(clip.clip_id, "lag", "videos/a.mp4", "videos/a.gif", evs["lag"][0].metrics["MPJPE"])]
     page = build_report(doc, evs, vids).replace("</body>", PROBE + "</body>")

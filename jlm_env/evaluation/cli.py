@@ -17,15 +17,14 @@ from typing import Any, Sequence
 
 from jlm_env.io_utils import atomic_write_text
 from jlm_env.motion import MotionClip
-
-BUILTIN_TRACKERS: tuple[str, ...] = ("tpose", "avatarposer", "agrol-mlp", "jlm")
+from jlm_env.trackers import Tracker, demo_trackers, make_tracker
 
 
 @dataclass
 class EvaluationRequest:
     """What to evaluate and where to write it (the ``evaluate`` options)."""
 
-    trackers: Sequence[str]
+    trackers: Sequence[str | Tracker]  # specs for make_tracker, or tracker objects
     out: Path
     protocol: str = "cmu-sample"
     split: str = "test"
@@ -42,7 +41,7 @@ class EvaluationRequest:
     body_model: str | None = None  # AMASS: folder of SMPL-H/SMPL-X body-model .npz files
     paper_mode: bool = True  # AMASS: male model, zero betas (the references); False: true gender and shape
     device: str = "cpu"
-    bf16: bool = False  # built-in learned trackers run their encoders under bf16 autocast
+    bf16: bool = False  # trackers that support it (the learned ones) run under bf16 autocast
     progress: bool = True
 
 
@@ -80,46 +79,23 @@ def select_clips(clips: Sequence[MotionClip], ids: Sequence[str] | None, max_fra
     return chosen
 
 
-def tracker_fingerprint(spec: str, weights: str | None, bf16: bool = False) -> str:
-    """``spec`` plus the SHA-256 of its weight file (given, or the shipped one of a built-in learned
-    tracker) and ``+bf16`` when it ran in bf16, so results of other weights or another precision under the
-    same name are not reused."""
-    import hashlib
-
-    from policies.registry import default_weights_path, is_builtin
-
-    suffix = "+bf16" if bf16 and runs_in_bf16(spec) else ""
-    path = Path(weights) if weights else (default_weights_path(spec) if is_builtin(spec) else None)
-    if path is None or not path.is_file():
-        return spec + suffix
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return f"{spec}@sha256:{h.hexdigest()[:16]}{suffix}"
-
-
-def runs_in_bf16(spec: str) -> bool:
-    """Whether ``--bf16`` applies to ``spec``: the built-in learned trackers (plugins keep their own precision)."""
-    from policies.registry import MODEL_CLASSES
-
-    return spec.partition(":")[0] in MODEL_CLASSES
-
-
-def build_trackers(specs: Sequence[str], weights: dict[str, str], device: str,
-                   skip_missing: bool, bf16: bool = False) -> tuple[dict[str, Any], dict[str, str]]:  # fmt: skip
-    """spec -> tracker, and spec -> reason for the ones skipped (missing weights, only if ``skip_missing``).
-    ``bf16``: the built-in learned trackers run under bf16 autocast."""
-    from policies.registry import make_tracker
-
-    unknown = set(weights) - set(specs)
+def build_trackers(specs: Sequence[str | Tracker], weights: dict[str, str], device: str,
+                   skip_missing: bool, bf16: bool = False) -> tuple[dict[str, Tracker], dict[str, str]]:  # fmt: skip
+    """name -> tracker, and name -> reason for the ones skipped (missing weights, only if ``skip_missing``).
+    Specs are built by :func:`jlm_env.trackers.make_tracker` (``bf16``: in bf16 where a tracker supports
+    it); Tracker objects are used as they are, under their ``name``."""
+    named = [s for s in specs if isinstance(s, str)]
+    unknown = set(weights) - set(named)
     if unknown:
-        raise ValueError(f"--weights names tracker(s) {sorted(unknown)} that are not evaluated ({list(specs)})")
-    trackers, skipped = {}, {}
+        raise ValueError(f"--weights names tracker(s) {sorted(unknown)} that are not evaluated ({named})")
+    trackers: dict[str, Tracker] = {}
+    skipped: dict[str, str] = {}
     for spec in dict.fromkeys(specs):
+        if isinstance(spec, Tracker):
+            trackers[spec.name] = spec
+            continue
         try:
-            extra = {"bf16": True} if bf16 and runs_in_bf16(spec) else {}
-            trackers[spec] = make_tracker(spec, weights=weights.get(spec), device=device, **extra)
+            trackers[spec] = make_tracker(spec, weights=weights.get(spec), device=device, bf16=bf16)
         except FileNotFoundError as err:
             if not skip_missing:
                 raise
@@ -135,6 +111,7 @@ def render_worst(root: Path, trackers: dict[str, Any], clips: Sequence[MotionCli
     are rendered again, so that a retrained tracker's videos are not stale."""
     from tqdm.auto import tqdm
 
+    from jlm_env import pipeline
     from jlm_env.evaluation import harness, video
     from jlm_env.evaluation.report import ClipVideo
     from jlm_env.evaluation.results import best_tracker, safe_name
@@ -152,7 +129,7 @@ def render_worst(root: Path, trackers: dict[str, Any], clips: Sequence[MotionCli
         made_by = ev.fingerprint or best
         if not (mp4.exists() and gif.exists() and source.exists() and source.read_text() == made_by):
             motion, _ = harness.tracker_motion(trackers[best], clip, "batched")
-            video.render_comparison(harness.target_frames(clip), motion, harness.floor_of(clip), clip.fps,
+            video.render_comparison(pipeline.target_frames(clip), motion, pipeline.floor_of(clip), clip.fps,
                                     mp4, gif, title=clip.clip_id,
                                     pred_name=best)  # fmt: skip
             atomic_write_text(source, made_by)
@@ -174,8 +151,9 @@ def run_evaluation(req: EvaluationRequest) -> EvaluationOutcome:
     t0 = time.perf_counter()
     root = Path(req.out)
     run = RunFolder(root)
+    names = [t.name if isinstance(t, Tracker) else t for t in req.trackers]
     run.check_config({"protocol": req.protocol, "split": req.split, "mode": req.mode, "physics": req.physics,
-                      "joint_sets": req.joint_sets, "max_frames": req.max_frames, "trackers": list(req.trackers),
+                      "joint_sets": req.joint_sets, "max_frames": req.max_frames, "trackers": names,
                       "clips": list(req.clips) if req.clips else None})  # fmt: skip
     trackers, skipped = build_trackers(req.trackers, req.weights, req.device, req.skip_missing_weights, req.bf16)
     if not trackers:
@@ -184,7 +162,7 @@ def run_evaluation(req: EvaluationRequest) -> EvaluationOutcome:
                        splits_dir=req.splits_dir, body_model=req.body_model, paper_mode=req.paper_mode)  # fmt: skip
     clips = select_clips(clips, req.clips, req.max_frames)
     physics = harness.PhysicsJudge() if req.physics else None
-    prints = {name: tracker_fingerprint(name, req.weights.get(name), req.bf16) for name in trackers}
+    prints = {name: tracker.fingerprint for name, tracker in trackers.items()}
     evaluations = harness.evaluate_clips(run, trackers, clips, mode=req.mode, physics=physics,
                                          joint_sets=req.joint_sets, progress=req.progress,
                                          fingerprints=prints)  # fmt: skip
@@ -194,7 +172,7 @@ def run_evaluation(req: EvaluationRequest) -> EvaluationOutcome:
     if req.max_frames:
         notes.append(f"Each clip was cut to its first {req.max_frames} frames (--max-frames).")
     if req.bf16:
-        in_bf16 = [name for name in trackers if runs_in_bf16(name)]
+        in_bf16 = [name for name, tracker in trackers.items() if tracker.bf16]
         notes.append(f"Learned trackers ran under bf16 autocast (--bf16): {', '.join(in_bf16) or 'none'}; "
                      "their figures differ slightly from fp32.")
     notes.append(f"Upper/lower joint sets: {req.joint_sets}.")
@@ -245,7 +223,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
-    req = EvaluationRequest(trackers=BUILTIN_TRACKERS, out=Path(args.out), videos=args.videos,
+    req = EvaluationRequest(trackers=demo_trackers(), out=Path(args.out), videos=args.videos,
                             skip_missing_weights=True, data_dir=args.data_dir, progress=not args.quiet)  # fmt: skip
     _print_outcome(run_evaluation(req))
     return 0
@@ -262,9 +240,9 @@ def _find_clip(protocol: str, clip_id: str, data_dir: str | None, progress: bool
 
 
 def _cmd_render(args: argparse.Namespace) -> int:
+    from jlm_env import pipeline
     from jlm_env.evaluation import harness, video
     from jlm_env.evaluation.results import safe_name
-    from policies.registry import make_tracker
 
     clip = _find_clip(args.protocol, args.clip, args.data_dir, not args.quiet)
     if args.max_frames:
@@ -273,11 +251,25 @@ def _cmd_render(args: argparse.Namespace) -> int:
     motion, _ = harness.tracker_motion(tracker, clip, "batched")
     mp4 = Path(args.out or f"results/render/{safe_name(args.clip)}_{safe_name(args.tracker)}.mp4")
     gif = mp4.with_suffix(".gif") if args.gif else None
-    gt = harness.target_frames(clip)
-    paths = video.render_comparison(gt, motion, harness.floor_of(clip), clip.fps, mp4, gif,
+    gt = pipeline.target_frames(clip)
+    paths = video.render_comparison(gt, motion, pipeline.floor_of(clip), clip.fps, mp4, gif,
                                     max_seconds=args.seconds, title=clip.clip_id, pred_name=args.tracker)  # fmt: skip
     for p in paths:
         print(p.resolve())
+    return 0
+
+
+def _cmd_trackers(args: argparse.Namespace) -> int:
+    from jlm_env.trackers import find_registration, registered_names
+
+    for name in registered_names():
+        try:
+            reg = find_registration(name)
+        except (ValueError, TypeError) as err:
+            print(f"{name:<14} (failed to load: {err})")
+            continue
+        configs = f" [configurations: {', '.join(reg.configs)}]" if reg.configs else ""
+        print(f"{name:<14} {reg.summary}{configs}")
     return 0
 
 
@@ -292,7 +284,8 @@ def register(subparsers: Any) -> None:
                               description="Run every tracker on every clip of a split, write metrics.json, "
                               "per_clip.csv, summary.md and report.html. Finished clips are not redone.")  # fmt: skip
     p.add_argument("--tracker", action="append", required=True,
-                   help="tracker spec (tpose, avatarposer, agrol-mlp, jlm, plugin name, module:Class); repeat")
+                   help="tracker spec (NAME[:CONFIG] of a registered tracker, see `jlm-env trackers`, or "
+                        "package.module:NAME); repeat")
     p.add_argument("--protocol", default="cmu-sample")
     p.add_argument("--split", default="test")
     p.add_argument("--mode", choices=("batched", "streaming"), default="batched",
@@ -313,7 +306,7 @@ def register(subparsers: Any) -> None:
     p.add_argument("--videos", type=int, default=3, metavar="K", help="render the K worst clips (0: none)")
     p.add_argument("--device", default="cpu")
     p.add_argument("--bf16", action="store_true",
-                   help="run the built-in learned trackers under bf16 autocast: faster on CPUs with AVX512-BF16 "
+                   help="run the learned trackers under bf16 autocast: faster on CPUs with AVX512-BF16 "
                         "or AMX and on GPUs; figures differ slightly from the fp32 default")  # fmt: skip
     _common(p)
     p.set_defaults(func=_cmd_evaluate)
@@ -331,9 +324,16 @@ def register(subparsers: Any) -> None:
     _common(p)
     p.set_defaults(func=_cmd_render)
 
+    p = subparsers.add_parser("trackers", help="list the registered trackers (built-in and plugins)",
+                              description="List every tracker registered through the 'jlm_env.trackers' entry "
+                              "points, with its configurations; any of them is a --tracker spec, as is "
+                              "package.module:NAME.")  # fmt: skip
+    p.set_defaults(func=_cmd_trackers)
+
     p = subparsers.add_parser("demo", help="the built-in trackers on cmu-sample test -> results/demo/report.html",
-                              description="Evaluate tpose, avatarposer, agrol-mlp and jlm (a learned tracker whose "
-                              "weights are missing is skipped with a warning) on the cmu-sample test split.")  # fmt: skip
+                              description="Evaluate the registered trackers marked for the demo (tpose, "
+                              "avatarposer, agrol-mlp and jlm; a learned tracker whose weights are missing is "
+                              "skipped with a warning) on the cmu-sample test split.")  # fmt: skip
     p.add_argument("--out", default="results/demo")
     p.add_argument("--videos", type=int, default=3, metavar="K")
     _common(p)

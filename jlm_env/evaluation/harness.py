@@ -1,80 +1,34 @@
-"""Running a tracker over clips and scoring what it predicts (conventions.md sections 4 and 6).
+"""Running a tracker over clips and scoring what it predicts (docs/conventions.md sections 4 and 6).
 
-Pipeline of one clip of T frames:
-    signals = sparse_signal(...)            (T-1, 54): signal frame t describes clip frame t+1
+Pipeline of one clip of T frames (the shared steps are :mod:`jlm_env.pipeline`'s):
+    signals = clip_signals(clip)            (T-1, 54): signal frame t describes clip frame t+1
     poses   = tracker.predict(signals)      batched, or tracker.act(obs) frame by frame through the
                                             SparseBodyTrack-v0 environment (streaming)
-    rotations via pose_to_rotations, head alignment (the predicted head lands on the tracked head), FK,
-    compared with the ground truth's frames 1..T-1: kinematic metrics, plus the physical metrics of a
+    place_on_clip(poses, clip)              head alignment (the predicted head lands on the tracked head)
+    compared with target_frames(clip) (frames 1..T-1): kinematic metrics, plus the physical metrics of a
     MuJoCo replay of the prediction and of the ground truth.
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
-from typing import Any, Mapping, Protocol, Sequence
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 import numpy as np
 from tqdm.auto import tqdm
 
-from jlm_env.data.contacts import contact_labels, estimate_floor
+from jlm_env.data.contacts import contact_labels
 from jlm_env.evaluation.results import GROUND_TRUTH, ClipEvaluation, RunFolder
 from jlm_env.metrics.kinematic import kinematic_metrics, per_frame_position_error, per_joint_position_error
 from jlm_env.motion import CONTACT_JOINTS, MotionClip
-from jlm_env.pose import head_aligned_translation, pose_to_rotations
-from jlm_env.signals import sparse_signal
-from jlm_env.skeleton import HEAD, forward_kinematics
+from jlm_env.pipeline import PlacedMotion, clip_signals, contacts_of, floor_of, place_on_clip, target_frames
+from jlm_env.trackers import Tracker
 
 MODES: tuple[str, ...] = ("batched", "streaming")
 
 
-class Tracker(Protocol):
-    """What the harness needs of a tracker (``policies.registry.make_tracker`` returns one)."""
-
-    def reset(self) -> None: ...
-
-    def act(self, obs: np.ndarray) -> np.ndarray: ...
-
-    def predict(self, signals: np.ndarray) -> np.ndarray: ...
-
-
-@dataclass
-class PlacedMotion:
-    """A pose sequence placed in the world: what is compared with the ground truth."""
-
-    local_rotations: np.ndarray  # (N, 22, 3, 3)
-    root_translation: np.ndarray  # (N, 3)
-    joint_positions: np.ndarray  # (N, 22, 3)
-
-
 # ----------------------------------------------------------------------------------------- pipeline
-
-
-def clip_signals(clip: MotionClip) -> np.ndarray:
-    """(T-1, 54) tracker input of a clip."""
-    return sparse_signal(clip.global_rotations, clip.joint_positions)
-
-
-def target_frames(clip: MotionClip) -> MotionClip:
-    """The ground truth a prediction is scored against: frames 1..T-1 (frame 0 only feeds velocities)."""
-    return clip[1:]
-
-
-def floor_of(clip: MotionClip) -> float:
-    """The clip's floor height; without one (synthetic clips), estimated as the data importer does."""
-    if clip.floor_height is not None:
-        return float(clip.floor_height)
-    return estimate_floor(clip.joint_positions, clip.fps)
-
-
-def place_poses(poses: np.ndarray, head_positions: np.ndarray, offsets: np.ndarray,
-                gram_schmidt: bool = True) -> PlacedMotion:  # fmt: skip
-    """(N, 132) tracker output -> a world motion whose head joint lies on ``head_positions`` (N, 3)."""
-    local = pose_to_rotations(np.asarray(poses, dtype=np.float64), gram_schmidt=gram_schmidt)
-    trans = head_aligned_translation(local, offsets, head_positions)
-    pos, _ = forward_kinematics(local, trans, offsets)
-    return PlacedMotion(local, trans, np.ascontiguousarray(pos))
 
 
 def predict_batched(tracker: Tracker, signals: np.ndarray) -> np.ndarray:
@@ -136,7 +90,7 @@ def score(tracker_name: str, clip: MotionClip, motion: PlacedMotion, physical: d
     metrics = kinematic_metrics(motion.joint_positions, gt.joint_positions, motion.local_rotations,
                                 gt.local_rotations, floor, fps=clip.fps, joint_sets=joint_sets)  # fmt: skip
     metrics.update(physical or {})
-    gt_contacts = gt.contacts if gt.contacts is not None else contact_labels(gt.joint_positions, floor, clip.fps)
+    gt_contacts = contacts_of(clip)[1:]
     return ClipEvaluation(
         tracker=tracker_name, clip_id=clip.clip_id, num_frames=len(gt), metrics=metrics,
         per_joint_error=per_joint_position_error(motion.joint_positions, gt.joint_positions).tolist(),
@@ -156,8 +110,7 @@ def ground_truth_motion(clip: MotionClip) -> PlacedMotion:
 def tracker_motion(tracker: Tracker, clip: MotionClip, mode: str = "batched") -> tuple[PlacedMotion, float]:
     """Predict a clip and place it by head alignment; returns the motion and the inference seconds."""
     poses, seconds = predict(tracker, clip, mode)
-    head = clip.joint_positions[1:, HEAD]
-    return place_poses(poses, head, clip.offsets), seconds
+    return place_on_clip(poses, clip), seconds
 
 
 #: Joints drawn in contact plots, named (for labels).
