@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from jlm_env.signals import sparse_signal
-from policies.registry import make_tracker
+from jlm_env.trackers import make_tracker
 from tests.conftest import make_synthetic_clip
 
 README = Path(__file__).resolve().parent.parent / "README.md"
@@ -25,3 +25,26 @@ def test_readme_example_tracker_matches_tpose() -> None:
     builtin = make_tracker("tpose").predict(signals)
     assert ours.shape == builtin.shape == (59, 132)
     np.testing.assert_allclose(ours, builtin, atol=1e-5)
+
+
+def test_readme_example_trainable_tracker_trains_and_loads(tmp_path: Path, monkeypatch) -> None:
+    import sys
+    import types
+
+    import torch
+
+    from policies.train import train
+    from policies.train_config import TrainConfig
+
+    blocks = re.findall(r"```python\n(.*?)```", README.read_text(), re.S)
+    example = next(b for b in blocks if "class MyPoser" in b)
+    module = types.ModuleType("my_poser")
+    monkeypatch.setitem(sys.modules, "my_poser", module)  # as if my_poser.py were on the path
+    exec(compile(example, "README.md", "exec"), module.__dict__)
+    torch.set_num_threads(1)
+    clips = [make_synthetic_clip(40, seed=s) for s in range(2)]
+    cfg = TrainConfig(tracker="my_poser:REGISTRATION", config="narrow", steps=2, batch_size=2, val_every=0,
+                      val_clips=1, val_frames=10, out=str(tmp_path / "run"), threads=1)  # fmt: skip
+    assert train(cfg, clips, clips[:1], progress=False)["steps"] == 2
+    tracker = make_tracker("my_poser:REGISTRATION:narrow", weights=tmp_path / "run" / "best.pt")
+    assert tracker.predict(np.zeros((5, 54), np.float32)).shape == (5, 132)
