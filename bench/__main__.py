@@ -17,9 +17,11 @@ def main(argv: list[str]) -> int:
     names = argv or known
     unknown = [n for n in names if n not in known]
     if unknown:
-        print(f"python -m bench: unknown benchmark(s) {unknown}; known: {known}. "
-              "A benchmark's own options go to its module, e.g. python -m bench.evaluate --bf16",
-              file=sys.stderr)
+        print(
+            f"python -m bench: unknown benchmark(s) {unknown}; known: {known}. "
+            "A benchmark's own options go to its module, e.g. python -m bench.evaluate --bf16",
+            file=sys.stderr,
+        )
         return 2
     for name in names:
         print(f"== bench {name}", flush=True)

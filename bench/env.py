@@ -75,8 +75,13 @@ def env_rate(clips: list, wrapped: bool, **kwargs: Any) -> dict[str, Any]:
             assert truncated and not terminated
             records.append(info["record"])
         if rep == 1:
-            out.update(overall=round(steps / (t_steps + t_end), 1), per_step=round((steps - len(clips)) / t_steps, 1),
-                       episode_end_ms=round(t_end / len(clips) * 1e3, 2), steps=steps, records=records)  # fmt: skip
+            out.update(
+                overall=round(steps / (t_steps + t_end), 1),
+                per_step=round((steps - len(clips)) / t_steps, 1),
+                episode_end_ms=round(t_end / len(clips) * 1e3, 2),
+                steps=steps,
+                records=records,
+            )
         else:
             out["overall_gt_cached"] = round(steps / (t_steps + t_end), 1)
     env.close()
@@ -92,8 +97,9 @@ def replay_rate(records: list, residual: bool) -> float:
     for rec in records:
         replayer.set_offsets(rec.offsets)
         t0 = time.perf_counter()
-        replayer.replay(rec.pred_root_translation, rec.pred_local_rotations, rec.floor_height, rec.fps,
-                        residual=residual)  # fmt: skip
+        replayer.replay(
+            rec.pred_root_translation, rec.pred_local_rotations, rec.floor_height, rec.fps, residual=residual
+        )
         elapsed += time.perf_counter() - t0
         frames += rec.num_frames
     return frames / elapsed

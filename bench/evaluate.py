@@ -12,40 +12,67 @@ from __future__ import annotations
 import argparse
 import tempfile
 import time
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 from bench.common import write_result
 from jlm_env.evaluation.cli import BUILTIN_TRACKERS, EvaluationRequest, run_evaluation
 from jlm_env.evaluation.results import GROUND_TRUTH
 
 
-def measure(mode: str, max_frames: int | None = None, trackers: Sequence[str] = BUILTIN_TRACKERS,
-            weights: dict[str, str] | None = None, bf16: bool = False) -> dict[str, object]:  # fmt: skip
+def measure(
+    mode: str,
+    max_frames: int | None = None,
+    trackers: Sequence[str] = BUILTIN_TRACKERS,
+    weights: dict[str, str] | None = None,
+    bf16: bool = False,
+) -> dict[str, object]:
     """One fresh evaluation run (no videos) in ``mode``; per-tracker inference/physics seconds."""
     with tempfile.TemporaryDirectory(prefix=f"bench-evaluate-{mode}-") as tmp:
         t0 = time.perf_counter()
-        out = run_evaluation(EvaluationRequest(trackers=trackers, out=Path(tmp) / "run", mode=mode,
-                                               max_frames=max_frames, videos=0, skip_missing_weights=True,
-                                               weights=dict(weights or {}), bf16=bf16, progress=True))  # fmt: skip
+        out = run_evaluation(
+            EvaluationRequest(
+                trackers=trackers,
+                out=Path(tmp) / "run",
+                mode=mode,
+                max_frames=max_frames,
+                videos=0,
+                skip_missing_weights=True,
+                weights=dict(weights or {}),
+                bf16=bf16,
+                progress=True,
+            )
+        )
         wall = time.perf_counter() - t0
     frames = int(out.doc["frames"])
     per_tracker = {}
     for name, t in out.doc["timings_s"].items():
         busy = t["inference"] + t["physics"]
         per_tracker[name] = {
-            "inference_s": round(t["inference"], 2), "physics_s": round(t["physics"], 2),
+            "inference_s": round(t["inference"], 2),
+            "physics_s": round(t["physics"], 2),
             "frames_per_s": round(frames / busy, 1) if busy > 0 else None,
-            "inference_frames_per_s": round(frames / t["inference"], 1) if name != GROUND_TRUTH and t["inference"] else None,
+            "inference_frames_per_s": round(frames / t["inference"], 1)
+            if name != GROUND_TRUTH and t["inference"]
+            else None,
             "MPJPE_cm": round(out.doc["trackers"].get(name, out.doc["ground_truth"])["MPJPE"], 3),
-        }  # fmt: skip
-    return {"wall_s": round(wall, 1), "frames": frames, "clips": max(out.doc["num_clips"].values()),
-            "skipped": sorted(out.skipped), "trackers": per_tracker}  # fmt: skip
+        }
+    return {
+        "wall_s": round(wall, 1),
+        "frames": frames,
+        "clips": max(out.doc["num_clips"].values()),
+        "skipped": sorted(out.skipped),
+        "trackers": per_tracker,
+    }
 
 
-def main(max_frames: int | None = None, trackers: Sequence[str] = BUILTIN_TRACKERS,
-         weights: dict[str, str] | None = None, modes: Sequence[str] = ("batched", "streaming"),
-         bf16: bool = False) -> None:  # fmt: skip
+def main(
+    max_frames: int | None = None,
+    trackers: Sequence[str] = BUILTIN_TRACKERS,
+    weights: dict[str, str] | None = None,
+    modes: Sequence[str] = ("batched", "streaming"),
+    bf16: bool = False,
+) -> None:
     results: dict[str, object] = {mode: measure(mode, max_frames, trackers, weights) for mode in modes}
     if set(modes) == {"batched", "streaming"}:
         b, s = results["batched"]["trackers"], results["streaming"]["trackers"]  # type: ignore[index]
@@ -54,8 +81,9 @@ def main(max_frames: int | None = None, trackers: Sequence[str] = BUILTIN_TRACKE
         results["batched_bf16"] = bb = measure("batched", max_frames, trackers, weights, bf16=True)
         if "batched" in results:
             b = results["batched"]["trackers"]  # type: ignore[index]
-            results["bf16_minus_fp32_MPJPE_cm"] = {n: round(v["MPJPE_cm"] - b[n]["MPJPE_cm"], 4)
-                                                  for n, v in bb["trackers"].items() if n in b}  # type: ignore[union-attr]
+            results["bf16_minus_fp32_MPJPE_cm"] = {
+                n: round(v["MPJPE_cm"] - b[n]["MPJPE_cm"], 4) for n, v in bb["trackers"].items() if n in b
+            }  # type: ignore[union-attr]
     if weights:
         results["weights"] = dict(weights)
     write_result("evaluate" if max_frames is None else f"evaluate-max{max_frames}", results)

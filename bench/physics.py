@@ -1,5 +1,6 @@
-"""Physics throughput: replay + contact metrics against raw ``mj_kinematics`` + ``mj_collision`` in the same run
-(goal >= 25 % of raw), and the root residual (inverse dynamics + NNLS) in frames/s (goal >= 2,000/s, one core).
+"""Physics throughput: replay + contact metrics against raw ``mj_kinematics`` + ``mj_collision`` in the
+same run (goal >= 25 % of raw), and the root residual (inverse dynamics + NNLS) in frames/s (goal >= 2,000/s,
+one core).
 
 Uses a real CMU test clip (``cmu-sample`` test split) when the data is present, else a synthetic walk-like
 motion (said in the result). With the data, also writes ``physics_cmu_gt``: the physical metrics of every
@@ -40,8 +41,14 @@ def _motion() -> tuple[str, np.ndarray, np.ndarray, np.ndarray, float]:
         print(f"physics bench: no CMU data ({err}); using a synthetic motion")
     t = np.arange(FRAMES) / 60.0
     aa = np.zeros((FRAMES, NUM_JOINTS, 3))
-    for j, (amp, ph) in {1: (0.4, 0), 2: (0.4, np.pi), 4: (0.5, 1), 5: (0.5, 1 + np.pi), 16: (0.3, np.pi),
-                         17: (0.3, 0)}.items():  # fmt: skip
+    for j, (amp, ph) in {
+        1: (0.4, 0),
+        2: (0.4, np.pi),
+        4: (0.5, 1),
+        5: (0.5, 1 + np.pi),
+        16: (0.3, np.pi),
+        17: (0.3, 0),
+    }.items():
         aa[:, j, 0] = amp * np.sin(2 * np.pi * t + ph)
     local = axis_angle_to_matrix(aa)
     local[:, 0] = Y_UP_TO_Z_UP @ local[:, 0]
@@ -67,8 +74,15 @@ def ground_truth_report() -> None:
         res = rep.replay(clip.root_translation, clip.local_rotations, clip.floor_height or 0.0, clip.fps)
         rows[clip.clip_id] = {k: round(v, 3) for k, v in physical_metrics(res, res).items()}
     mean = {k: round(v, 3) for k, v in mean_over_sequences(rows.values()).items()}
-    write_result("physics_cmu_gt", {"clips": len(clips), "frames": int(sum(len(c) for c in clips)),
-                                    "mean_over_clips": mean, "per_clip": rows})  # fmt: skip
+    write_result(
+        "physics_cmu_gt",
+        {
+            "clips": len(clips),
+            "frames": int(sum(len(c) for c in clips)),
+            "mean_over_clips": mean,
+            "per_clip": rows,
+        },
+    )
 
 
 def main() -> None:
@@ -110,16 +124,20 @@ def throughput() -> None:
     t_res = best_time(lambda: solver.solve(qpos, points, 60.0))
     t_wrench = best_time(lambda: solver.root_wrench(qpos, 60.0))
     near = (points[..., 2] < 0.02).any(axis=1).mean()
-    write_result("physics", {
-        "motion": name, "frames": T,
-        "raw_kinematics_collision_fps": round(T / t_raw),
-        "replay_plus_contact_metrics_fps": round(T / t_replay),
-        "replay_fraction_of_raw": round(t_raw / t_replay, 3),
-        "residual_fps": round(T / t_res),
-        "residual_inverse_dynamics_only_fps": round(T / t_wrench),
-        "frames_with_support_points": round(float(near), 3),
-        "residual_mean_pct_bw": round(float(np.nanmean(full.residual_force) / full.body_weight * 100), 2),
-    })  # fmt: skip
+    write_result(
+        "physics",
+        {
+            "motion": name,
+            "frames": T,
+            "raw_kinematics_collision_fps": round(T / t_raw),
+            "replay_plus_contact_metrics_fps": round(T / t_replay),
+            "replay_fraction_of_raw": round(t_raw / t_replay, 3),
+            "residual_fps": round(T / t_res),
+            "residual_inverse_dynamics_only_fps": round(T / t_wrench),
+            "frames_with_support_points": round(float(near), 3),
+            "residual_mean_pct_bw": round(float(np.nanmean(full.residual_force) / full.body_weight * 100), 2),
+        },
+    )
 
 
 if __name__ == "__main__":

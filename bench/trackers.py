@@ -86,8 +86,11 @@ def main() -> None:
     chosen = os.environ.get("JLM_BENCH_TRACKERS")
     specs = chosen.split(",") if chosen else list(FRAMES)
     s, source = load_signals()
-    results: dict[str, object] = {"signal": source, "note": "ms per streamed frame after a primed window; "
-                                  "cpu_ms = thread CPU time (the machine may be shared)"}  # fmt: skip
+    results: dict[str, object] = {
+        "signal": source,
+        "note": "ms per streamed frame after a primed window; "
+        "cpu_ms = thread CPU time (the machine may be shared)",
+    }
     for spec in specs:
         n = FRAMES.get(spec, 20)
         for threads in (1, 2):
@@ -100,11 +103,15 @@ def main() -> None:
                     raise ValueError(f"bench signal has {len(s)} frames, {spec} needs {start + n}")
                 stream(tracker, s, start, min(2, n))  # warm-up (allocations, oneDNN kernels)
                 poses, wall, cpu = stream(tracker, s, start, n)
-                entry = {"ms_per_frame_median": round(statistics.median(wall), 3),
-                         "ms_per_frame_mean": round(statistics.fmean(wall), 3),
-                         "cpu_ms_per_frame_median": round(statistics.median(cpu), 3),
-                         "frames": n, "window": tracker.window, "weights": weights,
-                         "load_average_1min": round(os.getloadavg()[0], 2)}  # fmt: skip
+                entry = {
+                    "ms_per_frame_median": round(statistics.median(wall), 3),
+                    "ms_per_frame_mean": round(statistics.fmean(wall), 3),
+                    "cpu_ms_per_frame_median": round(statistics.median(cpu), 3),
+                    "frames": n,
+                    "window": tracker.window,
+                    "weights": weights,
+                    "load_average_1min": round(os.getloadavg()[0], 2),
+                }
                 model = getattr(tracker, "model", None)
                 if model is not None:
                     entry["parameters"] = sum(p.numel() for p in model.parameters())
@@ -113,8 +120,14 @@ def main() -> None:
                 elif spec != "tpose":
                     frames = s[start : start + n]
                     skel = skeleton_for(tracker)
-                    d = np.linalg.norm(aligned_positions(poses, frames, skel)
-                                       - aligned_positions(fp32_poses, frames, skel), axis=-1) * 1e3  # fmt: skip
+                    d = (
+                        np.linalg.norm(
+                            aligned_positions(poses, frames, skel)
+                            - aligned_positions(fp32_poses, frames, skel),
+                            axis=-1,
+                        )
+                        * 1e3
+                    )
                     entry["bf16_vs_fp32_mm_mean"] = round(float(d.mean()), 3)
                     entry["bf16_vs_fp32_mm_max"] = round(float(d.max()), 3)
                 results[f"{spec}/threads{threads}/{dtype}"] = entry

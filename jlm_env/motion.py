@@ -55,7 +55,8 @@ class MotionClip:
             raise ValueError(f"{where}: root_translation must be (T, 3), got {self.root_translation.shape}")
         if self.local_rotations.shape != (T, NUM_JOINTS, 3, 3):
             raise ValueError(
-                f"{where}: local_rotations must be ({T}, 22, 3, 3), got {self.local_rotations.shape}")
+                f"{where}: local_rotations must be ({T}, 22, 3, 3), got {self.local_rotations.shape}"
+            )
         if self.offsets.shape != (NUM_JOINTS, 3):
             raise ValueError(f"{where}: offsets must be (22, 3), got {self.offsets.shape}")
         if not (np.isfinite(self.fps) and self.fps > 0):
@@ -100,18 +101,22 @@ class MotionClip:
         """(T, 22, 3, 3) global joint rotations (cached)."""
         return self._forward()[1]
 
-    def __getitem__(self, index: slice) -> "MotionClip":
+    def __getitem__(self, index: slice) -> MotionClip:
         """Frames ``index`` (a slice) as a new clip."""
         if not isinstance(index, slice):
             raise TypeError("MotionClip supports slicing only, e.g. clip[10:100]")
         part = replace(
-            self, root_translation=self.root_translation[index], local_rotations=self.local_rotations[index],
-            contacts=None if self.contacts is None else self.contacts[index], metadata=dict(self.metadata))  # fmt: skip
+            self,
+            root_translation=self.root_translation[index],
+            local_rotations=self.local_rotations[index],
+            contacts=None if self.contacts is None else self.contacts[index],
+            metadata=dict(self.metadata),
+        )
         if self._fk is not None:  # FK is per frame: the slice of the cache is the slice's FK
             part._fk = (self._fk[0][index], self._fk[1][index])
         return part
 
-    def with_(self, **changes: Any) -> "MotionClip":
+    def with_(self, **changes: Any) -> MotionClip:
         """A copy with some fields changed (cached FK dropped)."""
         return replace(self, **changes)
 
@@ -135,16 +140,21 @@ class MotionClip:
         return path
 
     @classmethod
-    def load(cls, path: str | os.PathLike) -> "MotionClip":
+    def load(cls, path: str | os.PathLike) -> MotionClip:
         path = Path(path)
         try:
             with np.load(path, allow_pickle=False) as z:
                 floor = float(z["floor_height"])
                 return cls(
-                    fps=float(z["fps"]), root_translation=z["root_translation"],
-                    local_rotations=z["local_rotations"], offsets=z["offsets"],
+                    fps=float(z["fps"]),
+                    root_translation=z["root_translation"],
+                    local_rotations=z["local_rotations"],
+                    offsets=z["offsets"],
                     floor_height=None if np.isnan(floor) else floor,
                     contacts=z["contacts"] if "contacts" in z.files else None,
-                    clip_id=str(z["clip_id"]), source=str(z["source"]), metadata=json.loads(str(z["metadata"])))  # fmt: skip
+                    clip_id=str(z["clip_id"]),
+                    source=str(z["source"]),
+                    metadata=json.loads(str(z["metadata"])),
+                )
         except KeyError as err:
             raise ValueError(f"{path}: not a MotionClip file (missing key {err})") from None

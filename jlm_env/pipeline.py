@@ -41,12 +41,16 @@ def _frames(clip: MotionClip, start: int, stop: int | None) -> tuple[int, int]:
     """Checked target-frame range ``start..stop-1`` of a clip (frame 0 has no signal of its own)."""
     stop = clip.num_frames if stop is None else int(stop)
     if not SIGNAL_LAG <= start < stop <= clip.num_frames:
-        raise ValueError(f"clip {clip.clip_id!r}: target frames {start}..{stop - 1} must lie in "
-                         f"{SIGNAL_LAG}..{clip.num_frames - 1} (frame 0 only feeds velocities)")  # fmt: skip
+        raise ValueError(
+            f"clip {clip.clip_id!r}: target frames {start}..{stop - 1} must lie in "
+            f"{SIGNAL_LAG}..{clip.num_frames - 1} (frame 0 only feeds velocities)"
+        )
     return start, stop
 
 
-def tracked_poses(clip: MotionClip, start: int = SIGNAL_LAG, stop: int | None = None) -> tuple[np.ndarray, ...]:
+def tracked_poses(
+    clip: MotionClip, start: int = SIGNAL_LAG, stop: int | None = None
+) -> tuple[np.ndarray, ...]:
     """Global rotations (n+1, 3, 3, 3) and positions (n+1, 3, 3) of the head and wrists over target frames
     ``start..stop-1`` plus the frame before them (velocities need it): what the headset and controllers
     report. :func:`jlm_env.signals.encode_tracker_poses` turns them into n signal frames."""
@@ -67,7 +71,8 @@ def target_frames(clip: MotionClip, start: int = SIGNAL_LAG, stop: int | None = 
 
 
 def tracked_head(clip: MotionClip, start: int = SIGNAL_LAG, stop: int | None = None) -> np.ndarray:
-    """(n, 3) tracked head positions of target frames ``start..stop-1``: where head alignment puts the head."""
+    """(n, 3) tracked head positions of target frames ``start..stop-1`` (where head alignment puts the
+    head)."""
     start, stop = _frames(clip, start, stop)
     return clip.joint_positions[start:stop, HEAD]
 
@@ -80,14 +85,16 @@ def floor_of(clip: MotionClip) -> float:
 
 
 def contacts_of(clip: MotionClip) -> np.ndarray:
-    """(T, 4) foot-contact labels of the clip: stored ones, else the importer's rule above :func:`floor_of`."""
+    """(T, 4) foot-contact labels of the clip: stored ones, else the importer's rule above
+    :func:`floor_of`."""
     if clip.contacts is not None:
         return clip.contacts
     return contact_labels(clip.joint_positions, floor_of(clip), clip.fps)
 
 
-def place_poses(poses: np.ndarray, head_positions: np.ndarray, offsets: np.ndarray,
-                gram_schmidt: bool = True) -> PlacedMotion:  # fmt: skip
+def place_poses(
+    poses: np.ndarray, head_positions: np.ndarray, offsets: np.ndarray, gram_schmidt: bool = True
+) -> PlacedMotion:
     """(N, 132) tracker output -> a world motion whose head joint lies on ``head_positions`` (N, 3)."""
     local = pose_to_rotations(np.asarray(poses, dtype=np.float64), gram_schmidt=gram_schmidt)
     trans = head_aligned_translation(local, offsets, head_positions)

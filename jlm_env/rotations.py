@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
+
 def _rotation() -> type:
     """scipy's ``Rotation``, imported on first use: it costs about 0.3 s, which commands that convert no
     rotation (``jlm-env --help``) should not pay."""

@@ -29,7 +29,9 @@ VEL = slice(45, 54)
 def _parts(glob_rot: np.ndarray, pos: np.ndarray) -> tuple[np.ndarray, ...]:
     """Per-joint (rot6, rotvel6, pos3, vel3) for frames 1..T-1 of (T, J, 3, 3) / (T, J, 3)."""
     if glob_rot.shape[0] < 2:
-        raise ValueError(f"sparse signals need at least 2 frames (velocities use t-1), got {glob_rot.shape[0]}")
+        raise ValueError(
+            f"sparse signals need at least 2 frames (velocities use t-1), got {glob_rot.shape[0]}"
+        )
     rot6 = matrix_to_rot6d(glob_rot[1:])
     rel = np.swapaxes(glob_rot[:-1], -1, -2) @ glob_rot[1:]
     rotvel6 = matrix_to_rot6d(rel)
@@ -44,7 +46,9 @@ def sparse_signal(glob_rot: np.ndarray, pos: np.ndarray, joints: tuple[int, ...]
     """
     rot6, rotvel6, p, v = _parts(glob_rot[:, list(joints)], pos[:, list(joints)])
     n = rot6.shape[0]
-    out = np.concatenate([rot6.reshape(n, -1), rotvel6.reshape(n, -1), p.reshape(n, -1), v.reshape(n, -1)], -1)
+    out = np.concatenate(
+        [rot6.reshape(n, -1), rotvel6.reshape(n, -1), p.reshape(n, -1), v.reshape(n, -1)], -1
+    )
     return out.astype(np.float32)
 
 

@@ -16,10 +16,29 @@ from jlm_env import skeleton_tables
 NUM_JOINTS = 22
 
 JOINT_NAMES: tuple[str, ...] = (
-    "Pelvis", "L_Hip", "R_Hip", "Spine1", "L_Knee", "R_Knee", "Spine2", "L_Ankle", "R_Ankle", "Spine3",
-    "L_Foot", "R_Foot", "Neck", "L_Collar", "R_Collar", "Head", "L_Shoulder", "R_Shoulder", "L_Elbow",
-    "R_Elbow", "L_Wrist", "R_Wrist",
-)  # fmt: skip
+    "Pelvis",
+    "L_Hip",
+    "R_Hip",
+    "Spine1",
+    "L_Knee",
+    "R_Knee",
+    "Spine2",
+    "L_Ankle",
+    "R_Ankle",
+    "Spine3",
+    "L_Foot",
+    "R_Foot",
+    "Neck",
+    "L_Collar",
+    "R_Collar",
+    "Head",
+    "L_Shoulder",
+    "R_Shoulder",
+    "L_Elbow",
+    "R_Elbow",
+    "L_Wrist",
+    "R_Wrist",
+)
 PARENTS: tuple[int, ...] = (-1, 0, 0, 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 9, 9, 12, 13, 14, 16, 17, 18, 19)
 
 # Joint groups (docs/conventions.md sections 1 and 6).
@@ -67,10 +86,13 @@ class Skeleton:
         object.__setattr__(self, "offsets", off)
 
     @classmethod
-    def smpl(cls, gender: str = "neutral") -> "Skeleton":
+    def smpl(cls, gender: str = "neutral") -> Skeleton:
         """Mean-shape SMPL skeleton of a gender ('neutral', 'male', 'female')."""
-        table = {"neutral": skeleton_tables.NEUTRAL_OFFSETS, "male": skeleton_tables.MALE_OFFSETS,
-                 "female": skeleton_tables.FEMALE_OFFSETS}  # fmt: skip
+        table = {
+            "neutral": skeleton_tables.NEUTRAL_OFFSETS,
+            "male": skeleton_tables.MALE_OFFSETS,
+            "female": skeleton_tables.FEMALE_OFFSETS,
+        }
         if gender not in table:
             raise ValueError(f"unknown gender {gender!r}; expected one of {GENDERS}")
         return cls(np.array(table[gender][:NUM_JOINTS]), name=gender)
@@ -128,9 +150,11 @@ def local_rotations(glob: np.ndarray, parents: tuple[int, ...] = PARENTS) -> np.
 
 
 def forward_kinematics(
-    local: np.ndarray, root_translation: np.ndarray | None, offsets: np.ndarray,
+    local: np.ndarray,
+    root_translation: np.ndarray | None,
+    offsets: np.ndarray,
     parents: tuple[int, ...] = PARENTS,
-) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+) -> tuple[np.ndarray, np.ndarray]:
     """Batched FK.
 
     Args:

@@ -144,8 +144,9 @@ class TrackerRegistration(ABC):
         return [self.name] + [f"{self.name}:{c}" for c in self.configs]
 
     @abstractmethod
-    def build(self, config: str = "", weights: str | Path | None = None, device: str = "cpu",
-              **kwargs: Any) -> Tracker:  # fmt: skip
+    def build(
+        self, config: str = "", weights: str | Path | None = None, device: str = "cpu", **kwargs: Any
+    ) -> Tracker:
         """A ready tracker of configuration ``config`` (default when empty)."""
 
 
@@ -158,8 +159,9 @@ class FixedTracker(TrackerRegistration):
 
     factory: Callable[..., Tracker] | None = None
 
-    def build(self, config: str = "", weights: str | Path | None = None, device: str = "cpu",
-              **kwargs: Any) -> Tracker:  # fmt: skip
+    def build(
+        self, config: str = "", weights: str | Path | None = None, device: str = "cpu", **kwargs: Any
+    ) -> Tracker:
         self.check_config(config)
         if not callable(self.factory):
             raise TypeError(f"tracker {self.name!r}: {self.factory!r} is not a Tracker class or factory")
@@ -177,7 +179,9 @@ class FixedTracker(TrackerRegistration):
             extra["device"] = device
         tracker = self.factory(**extra, **kwargs)
         if not isinstance(tracker, Tracker):
-            raise TypeError(f"tracker {self.name!r} built a {type(tracker).__name__}, not a jlm_env.trackers.Tracker")
+            raise TypeError(
+                f"tracker {self.name!r} built a {type(tracker).__name__}, not a jlm_env.trackers.Tracker"
+            )
         return tracker
 
 
@@ -236,8 +240,10 @@ def find_registration(name: str) -> TrackerRegistration:
     if ":" in name:  # known by its import path, so that a weight file's spec finds it again
         registration = _as_registration(name, import_object(name))
         return registration if registration.name == name else replace(registration, name=name)
-    raise ValueError(f"unknown tracker {name!r}; available: {available_trackers()} "
-                     f"(or an entry point of group {ENTRY_POINT_GROUP!r}, or 'package.module:NAME')")  # fmt: skip
+    raise ValueError(
+        f"unknown tracker {name!r}; available: {available_trackers()} "
+        f"(or an entry point of group {ENTRY_POINT_GROUP!r}, or 'package.module:NAME')"
+    )
 
 
 def parse_spec(spec: str) -> tuple[TrackerRegistration, str]:
@@ -263,8 +269,9 @@ def available_trackers() -> list[str]:
     return out
 
 
-def make_tracker(spec: str, weights: str | Path | None = None, device: str = "cpu", bf16: bool = False,
-                 **kwargs: Any) -> Tracker:  # fmt: skip
+def make_tracker(
+    spec: str, weights: str | Path | None = None, device: str = "cpu", bf16: bool = False, **kwargs: Any
+) -> Tracker:
     """A ready tracker for ``spec`` (see the module docstring). ``bf16`` applies to the trackers that support
     it and is ignored by the others (their ``tracker.bf16`` stays False); ``kwargs`` go to the tracker
     (``batch_size=``, ``offline=True`` for agrol-mlp's offline windows, ...)."""

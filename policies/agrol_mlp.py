@@ -91,8 +91,10 @@ class AgrolMLP(nn.Module):
     def forward(self, x: torch.Tensor, last_only: bool = False) -> dict[str, torch.Tensor]:
         c = self.config
         if x.dim() != 3 or x.shape[1:] != (c.window, c.input_dim):
-            raise ValueError(f"AGRoL-MLP: expected input (B, {c.window}, {c.input_dim}) (a fixed window), "
-                             f"got {tuple(x.shape)}")  # fmt: skip
+            raise ValueError(
+                f"AGRoL-MLP: expected input (B, {c.window}, {c.input_dim}) (a fixed window), "
+                f"got {tuple(x.shape)}"
+            )
         with full_precision(x):
             h = self.input_fc(x.float())
         h = self.motion_mlp(h, last_only=last_only)  # bf16 under an autocast
@@ -100,5 +102,10 @@ class AgrolMLP(nn.Module):
             return {"pose": self.output_fc(h.float())}
 
 
-REGISTRATION = LearnedTracker(name="agrol-mlp", summary="AGRoL-MLP (CVPR 2023): the MLP baseline, 196-frame windows",
-                              demo_rank=2, model=AgrolMLP, loss=agrol_loss)
+REGISTRATION = LearnedTracker(
+    name="agrol-mlp",
+    summary="AGRoL-MLP (CVPR 2023): the MLP baseline, 196-frame windows",
+    demo_rank=2,
+    model=AgrolMLP,
+    loss=agrol_loss,
+)

@@ -62,8 +62,13 @@ def mirror_clip(clip: MotionClip) -> MotionClip:
     local[:, 0] = S_WORLD @ clip.local_rotations[:, 0] @ S_REST
     contacts = None if clip.contacts is None else clip.contacts[:, list(CONTACT_MIRROR)]
     meta = dict(clip.metadata, mirrored=not clip.metadata.get("mirrored", False))
-    return clip.with_(root_translation=clip.root_translation @ S_WORLD.T, local_rotations=local,
-                      offsets=mirror_offsets(clip.offsets), contacts=contacts, metadata=meta)  # fmt: skip
+    return clip.with_(
+        root_translation=clip.root_translation @ S_WORLD.T,
+        local_rotations=local,
+        offsets=mirror_offsets(clip.offsets),
+        contacts=contacts,
+        metadata=meta,
+    )
 
 
 def rotate_clip(clip: MotionClip, yaw_degrees: float) -> MotionClip:
@@ -84,7 +89,9 @@ def augment_clip(clip: MotionClip, mirror: bool, yaw_degrees: float) -> MotionCl
 def sample_augmentation(rng: np.random.Generator, config: AugmentConfig) -> tuple[bool, float]:
     """Draw (mirror, yaw_degrees) for one window."""
     mirror = bool(rng.random() < config.mirror_probability)
-    yaw = float(rng.uniform(-config.max_yaw_degrees, config.max_yaw_degrees)) if config.max_yaw_degrees else 0.0
+    yaw = (
+        float(rng.uniform(-config.max_yaw_degrees, config.max_yaw_degrees)) if config.max_yaw_degrees else 0.0
+    )
     return mirror, yaw
 
 

@@ -3,7 +3,8 @@
 Linear(54 -> 256); 3 post-norm encoder layers (d 256, 8 heads, feed-forward 2048, dropout 0.1, no positional
 encoding); the last frame's feature feeds ``stabilizer`` (root orientation 6D) and
 ``joint_rotation_decoder`` (21 local 6D). About 4.1 M parameters, parameter names as released
-(docs/conventions.md section 9). Under a bf16 autocast only the encoder runs in bf16. The paper's IK refinement is not in the released code and not here.
+(docs/conventions.md section 9). Under a bf16 autocast only the encoder runs in bf16. The paper's IK
+refinement is not in the released code and not here.
 """
 
 from __future__ import annotations
@@ -44,14 +45,18 @@ class AvatarPoser(nn.Module):
         self.linear_embedding = nn.Linear(c.input_dim, c.embed_dim)
         layer = nn.TransformerEncoderLayer(c.embed_dim, c.nhead, c.ff_dim, c.dropout, batch_first=True)
         self.transformer_encoder = nn.TransformerEncoder(layer, c.num_layers, enable_nested_tensor=False)
-        self.stabilizer = nn.Sequential(nn.Linear(c.embed_dim, c.head_hidden), nn.ReLU(),
-                                        nn.Linear(c.head_hidden, 6))  # fmt: skip
-        self.joint_rotation_decoder = nn.Sequential(nn.Linear(c.embed_dim, c.head_hidden), nn.ReLU(),
-                                                    nn.Linear(c.head_hidden, 126))  # fmt: skip
+        self.stabilizer = nn.Sequential(
+            nn.Linear(c.embed_dim, c.head_hidden), nn.ReLU(), nn.Linear(c.head_hidden, 6)
+        )
+        self.joint_rotation_decoder = nn.Sequential(
+            nn.Linear(c.embed_dim, c.head_hidden), nn.ReLU(), nn.Linear(c.head_hidden, 126)
+        )
 
     def forward(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
         if x.dim() != 3 or x.shape[-1] != self.config.input_dim:
-            raise ValueError(f"AvatarPoser: expected input (B, W, {self.config.input_dim}), got {tuple(x.shape)}")
+            raise ValueError(
+                f"AvatarPoser: expected input (B, W, {self.config.input_dim}), got {tuple(x.shape)}"
+            )
         with full_precision(x):
             h = self.linear_embedding(x.float())
         h = self.encode_last(h)  # bf16 under an autocast
@@ -71,5 +76,10 @@ class AvatarPoser(nn.Module):
         return encoder_layer_forward(layers[-1], h, last_only=True)[:, 0]
 
 
-REGISTRATION = LearnedTracker(name="avatarposer", summary="AvatarPoser (ECCV 2022): transformer over the window",
-                              demo_rank=1, model=AvatarPoser, loss=avatarposer_loss)
+REGISTRATION = LearnedTracker(
+    name="avatarposer",
+    summary="AvatarPoser (ECCV 2022): transformer over the window",
+    demo_rank=1,
+    model=AvatarPoser,
+    loss=avatarposer_loss,
+)

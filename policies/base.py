@@ -52,15 +52,27 @@ class ModelTracker(Tracker):
         batch_size: windows per forward pass in ``predict``.
     """
 
-    def __init__(self, model: nn.Module, window: int, name: str = "model", start: str = "grow",
-                 offline: bool = False, bf16: bool = False, batch_size: int = 64) -> None:  # fmt: skip
+    def __init__(
+        self,
+        model: nn.Module,
+        window: int,
+        name: str = "model",
+        start: str = "grow",
+        offline: bool = False,
+        bf16: bool = False,
+        batch_size: int = 64,
+    ) -> None:
         frames = getattr(model, "output_frames", None)
         if frames not in OUTPUT_FRAMES:
-            raise ValueError(f"tracker {name!r}: model.output_frames must be one of {OUTPUT_FRAMES}, got {frames!r}")
+            raise ValueError(
+                f"tracker {name!r}: model.output_frames must be one of {OUTPUT_FRAMES}, got {frames!r}"
+            )
         if start not in ("grow", "pad"):
             raise ValueError(f"tracker {name!r}: start must be 'grow' or 'pad', got {start!r}")
         if window < 1 or batch_size < 1:
-            raise ValueError(f"tracker {name!r}: window and batch_size must be >= 1, got {window}, {batch_size}")
+            raise ValueError(
+                f"tracker {name!r}: window and batch_size must be >= 1, got {window}, {batch_size}"
+            )
         if offline and frames != "all":
             raise ValueError(f"tracker {name!r}: offline mode needs a model that predicts every frame")
         self.model = model.eval()
@@ -156,6 +168,6 @@ class ModelTracker(Tracker):
         for a in range(0, len(starts), self.batch_size):
             group = starts[a : a + self.batch_size]
             poses = self._run_all(torch.stack([torch.from_numpy(s[b : b + W]) for b in group])).numpy()
-            for b, p in zip(group, poses):
+            for b, p in zip(group, poses, strict=True):
                 out[b : b + W] = p  # a later (end-aligned) window overwrites the overlap
         return out

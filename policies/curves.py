@@ -1,4 +1,5 @@
-"""Training curves: a run's CSV logs (written by :mod:`policies.train`) as one PNG (``jlm-env train-curves``)."""
+"""Training curves: a run's CSV logs (written by :mod:`policies.train`) as one PNG
+(``jlm-env train-curves``)."""
 
 from __future__ import annotations
 
@@ -37,8 +38,12 @@ def plot_training_curves(runs: dict[str, str | Path], out: str | Path, smooth: i
         if (Path(folder) / "val.csv").exists():
             va = read_csv(Path(folder) / "val.csv")
             ax_val.plot(va["step"], va["MPJPE"], marker="o", label=label)
-    ax_loss.set(xlabel="step", ylabel="train loss (own loss of each tracker)", yscale="log",
-                title="training loss (moving average)")  # fmt: skip
+    ax_loss.set(
+        xlabel="step",
+        ylabel="train loss (own loss of each tracker)",
+        yscale="log",
+        title="training loss (moving average)",
+    )
     ax_val.set(xlabel="step", ylabel="MPJPE (cm)", title="validation MPJPE (test-split subset, head-aligned)")
     for ax in (ax_loss, ax_val):
         ax.grid(alpha=0.3)

@@ -9,8 +9,8 @@ a straight run would have drawn, with any number of DataLoader workers.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Sequence
 
 import numpy as np
 import torch
@@ -69,13 +69,21 @@ class WindowBatches(torch.utils.data.Dataset):
     Use with ``DataLoader(ds, batch_size=None, sampler=range(start_step, total_steps))``.
     """
 
-    def __init__(self, clips: Sequence[MotionClip], config: WindowConfig, seed: int = 0, rank: int = 0,
-                 num_steps: int | None = None) -> None:  # fmt: skip
+    def __init__(
+        self,
+        clips: Sequence[MotionClip],
+        config: WindowConfig,
+        seed: int = 0,
+        rank: int = 0,
+        num_steps: int | None = None,
+    ) -> None:
         self.config = config
         self.clips = [c for c in clips if c.num_frames >= config.window + 1]
         if not self.clips:
-            raise ValueError(f"no clip has the {config.window + 1} frames a {config.window}-frame window needs "
-                             f"({len(clips)} clips given)")  # fmt: skip
+            raise ValueError(
+                f"no clip has the {config.window + 1} frames a {config.window}-frame window needs "
+                f"({len(clips)} clips given)"
+            )
         counts = np.array([c.num_frames - config.window for c in self.clips], dtype=np.float64)
         self.weights = counts / counts.sum()
         self.seed, self.rank, self.num_steps = int(seed), int(rank), num_steps

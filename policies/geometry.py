@@ -37,9 +37,11 @@ def quat_to_matrix(q: torch.Tensor) -> torch.Tensor:
 
 
 def forward_kinematics(
-    local: torch.Tensor, root_translation: torch.Tensor | None, offsets: torch.Tensor,
+    local: torch.Tensor,
+    root_translation: torch.Tensor | None,
+    offsets: torch.Tensor,
     parents: tuple[int, ...] = PARENTS,
-) -> tuple[torch.Tensor, torch.Tensor]:  # fmt: skip
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Differentiable twin of :func:`jlm_env.skeleton.forward_kinematics` (same arguments and returns)."""
     offsets = offsets.to(local)
     globs = [local[..., 0, :, :]]

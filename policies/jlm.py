@@ -15,18 +15,18 @@ Read top to bottom:
    only. ``predict`` does the same work batched, with the same numbers as ``act`` frame by frame (a test);
 7. the registration: configurations, loss, tracker and shipped weights, read by training and evaluation.
 
-Configurations (:data:`CONFIGS`, named in the registration): ``paper`` is the released network exactly (parameter names and
-shapes of the released checkpoints, ``{"params": state_dict}`` loads with no missing or unexpected keys;
-the released 6D conversions); ``small`` is a CPU-real-time size. Parts 1-3 depend on one frame only, so the
-streaming tracker computes them once per frame; ``small`` also moves the temporal
+Configurations (:data:`CONFIGS`, named in the registration): ``paper`` is the released network exactly
+(parameter names and shapes of the released checkpoints, ``{"params": state_dict}`` loads with no missing or
+unexpected keys; the released 6D conversions); ``small`` is a CPU-real-time size. Parts 1-3 depend on one
+frame only, so the streaming tracker computes them once per frame; ``small`` also moves the temporal
 embedding after the first spatial layer so that this layer is per-frame work too (cached); ``paper`` adds
 both embeddings before the first layer, as released. ``small`` also starts both pose regressors at the rest
 pose (:func:`rest_pose_init`); ``paper`` keeps PyTorch's default initialisation.
 
 Under a bf16 autocast only the encoder (step 4) runs in bf16; the per-frame parts and the head stay fp32.
 
-Output of ``forward`` (the contract of ``policies.registration``): ``pose`` (B, W, 132), ``stage1_pose`` (B, W, 132),
-``stage1_positions`` (B, W, 22, 3).
+Output of ``forward`` (the contract of ``policies.registration``): ``pose`` (B, W, 132), ``stage1_pose``
+(B, W, 132), ``stage1_positions`` (B, W, 22, 3).
 """
 
 from __future__ import annotations
@@ -36,7 +36,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -45,8 +44,8 @@ from jlm_env.pose import POSE_DIM
 from jlm_env.rotations import Y_UP_TO_Z_UP
 from jlm_env.signals import SIGNAL_DIM
 from jlm_env.skeleton import HEAD, NUM_JOINTS, PARENTS, TRACKED, Skeleton
-from policies import geometry
 from jlm_env.trackers import check_observation, check_signals
+from policies import geometry
 from policies.base import ModelTracker, autocast, full_precision
 from policies.layers import encoder_layer_forward
 from policies.losses import jlm_loss
@@ -81,9 +80,20 @@ CONFIGS: dict[str, AvatarJLMConfig] = {
     "paper": AvatarJLMConfig(),
     # small: within 5 ms per streamed frame on one CPU core (``python -m bench trackers``): 32-wide tokens,
     # two blocks, a 21-frame (0.35 s at 60 fps) window, the first spatial layer cached per frame.
-    "small": AvatarJLMConfig(static_dim=256, regressor_dim=256, token_dim=32, nhead=2, ff_dim=64,
-                             num_blocks=2, head_dim=256, window=21, body="neutral", rot6d="gram_schmidt",
-                             temporal_after_first_spatial=True, rest_pose_init=True),  # fmt: skip
+    "small": AvatarJLMConfig(
+        static_dim=256,
+        regressor_dim=256,
+        token_dim=32,
+        nhead=2,
+        ff_dim=64,
+        num_blocks=2,
+        head_dim=256,
+        window=21,
+        body="neutral",
+        rot6d="gram_schmidt",
+        temporal_after_first_spatial=True,
+        rest_pose_init=True,
+    ),
 }
 
 
@@ -122,8 +132,11 @@ def released_fk_rotation(d6: torch.Tensor, eps: float = 1e-6) -> torch.Tensor:
     x_gt_y = (r[0][0] > r[1][1])[..., None]
     x_lt_neg_y = (r[0][0] < -r[1][1])[..., None]
     q = torch.where(low_z, torch.where(x_gt_y, q0, q1), torch.where(x_lt_neg_y, q2, q3))
-    t = torch.where(low_z, torch.where(x_gt_y, t0[..., None], t1[..., None]),
-                    torch.where(x_lt_neg_y, t2[..., None], t3[..., None]))  # fmt: skip
+    t = torch.where(
+        low_z,
+        torch.where(x_gt_y, t0[..., None], t1[..., None]),
+        torch.where(x_lt_neg_y, t2[..., None], t3[..., None]),
+    )
     q = 0.5 * q / t.clamp_min(1e-12).sqrt()
     return geometry.quat_to_matrix(F.normalize(q, dim=-1))
 
@@ -144,8 +157,9 @@ class JointRegressor(nn.Module):
 
     def __init__(self, c: AvatarJLMConfig) -> None:
         super().__init__()
-        self.regressor = nn.Sequential(nn.Linear(c.static_dim, c.regressor_dim), nn.LeakyReLU(0.1),
-                                       nn.Linear(c.regressor_dim, POSE_DIM))  # fmt: skip
+        self.regressor = nn.Sequential(
+            nn.Linear(c.static_dim, c.regressor_dim), nn.LeakyReLU(0.1), nn.Linear(c.regressor_dim, POSE_DIM)
+        )
 
     def forward(self, static: torch.Tensor) -> torch.Tensor:
         return self.regressor(static)
@@ -161,7 +175,7 @@ def encoder_layer(c: AvatarJLMConfig) -> nn.TransformerEncoder:
 
 
 def layer_forward(block: nn.TransformerEncoder, x: torch.Tensor, last_only: bool = False) -> torch.Tensor:
-    """The single post-norm layer of ``block`` on (N, L, D) (:func:`policies.layers.encoder_layer_forward`)."""
+    """The single post-norm layer of ``block`` on (N, L, D) (``policies.layers.encoder_layer_forward``)."""
     return encoder_layer_forward(block.layers[0], x, last_only)
 
 
@@ -201,9 +215,12 @@ class MotionNet(nn.Module):
         nn.init.trunc_normal_(self.temp_embed, std=0.02, a=-2.0, b=2.0)
         nn.init.trunc_normal_(self.joint_position_embed, std=0.02, a=-2.0, b=2.0)
         self.transformer = AlternatingEncoder(c)
-        self.param_regressor = nn.Sequential(nn.Linear(NUM_TOKENS * c.token_dim, c.head_dim),
-                                             nn.GroupNorm(c.groups, c.head_dim), nn.LeakyReLU(0.1),
-                                             nn.Linear(c.head_dim, POSE_DIM))  # fmt: skip
+        self.param_regressor = nn.Sequential(
+            nn.Linear(NUM_TOKENS * c.token_dim, c.head_dim),
+            nn.GroupNorm(c.groups, c.head_dim),
+            nn.LeakyReLU(0.1),
+            nn.Linear(c.head_dim, POSE_DIM),
+        )
 
 
 def rest_pose_init(layer: nn.Linear, weight_scale: float = 0.1) -> None:
@@ -273,8 +290,9 @@ class AvatarJLM(nn.Module):
             rotations[:, :, list(TRACKED)] = x[..., 0:18].reshape(B, T, 3, 6).to(rotations.dtype)
         return {"static": static, "pose": pose, "positions": positions, "rotations": rotations}
 
-    def frame_tokens(self, x: torch.Tensor, token_mask: torch.Tensor | None = None
-                     ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:  # fmt: skip
+    def frame_tokens(
+        self, x: torch.Tensor, token_mask: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """Everything that depends on one frame only: (B, T, 54) -> tokens (B, T, 45, D) with the spatial
         embedding added (and, for ``temporal_after_first_spatial``, the first spatial layer applied), and
         the stage-1 outputs.
@@ -282,12 +300,22 @@ class AvatarJLM(nn.Module):
         ``token_mask``: masked training, bool (B, T, 44) over the position and rotation tokens or (B, T, 22)
         over joints (both tokens of a joint); masked tokens are set to ``fill`` before the embeddings."""
         s1 = self.stage1(x)
-        tokens = torch.cat([self.position_embedding(s1["positions"]), self.rotation_embedding(s1["rotations"]),
-                            self.input_token_embedding(s1["static"].detach())[:, :, None]], dim=2)  # fmt: skip
+        tokens = torch.cat(
+            [
+                self.position_embedding(s1["positions"]),
+                self.rotation_embedding(s1["rotations"]),
+                self.input_token_embedding(s1["static"].detach())[:, :, None],
+            ],
+            dim=2,
+        )
         if token_mask is not None:
-            mask = torch.cat([token_mask, token_mask], -1) if token_mask.shape[-1] == NUM_JOINTS else token_mask
+            mask = (
+                torch.cat([token_mask, token_mask], -1) if token_mask.shape[-1] == NUM_JOINTS else token_mask
+            )
             if mask.shape != tokens.shape[:2] + (NUM_TOKENS - 1,):
-                raise ValueError(f"token_mask: expected (B, T, 22) or (B, T, 44), got {tuple(token_mask.shape)}")
+                raise ValueError(
+                    f"token_mask: expected (B, T, 22) or (B, T, 44), got {tuple(token_mask.shape)}"
+                )
             mask = torch.cat([mask, mask.new_zeros(mask.shape[:2] + (1,))], -1)[..., None]
             tokens = torch.where(mask, torch.full_like(tokens, self.config.fill), tokens)
         tokens = tokens + self.motion_net.joint_position_embed
@@ -303,7 +331,9 @@ class AvatarJLM(nn.Module):
         c, enc = self.config, self.motion_net.transformer
         W = tokens.shape[1]
         if W > c.max_frames:
-            raise ValueError(f"AvatarJLM: window of {W} frames exceeds the temporal embedding ({c.max_frames})")
+            raise ValueError(
+                f"AvatarJLM: window of {W} frames exceeds the temporal embedding ({c.max_frames})"
+            )
         x = tokens + self.motion_net.temp_embed[:, :W]
         ref = x[:, :, -1].detach()  # the input token's embedded value (reset after every layer)
         for i in range(c.num_blocks):
@@ -315,8 +345,9 @@ class AvatarJLM(nn.Module):
     def regress(self, features: torch.Tensor) -> torch.Tensor:
         """(..., 45, D) -> (..., 132) pose of each frame."""
         lead = features.shape[:-2]
-        return self.motion_net.param_regressor(features.reshape(-1, features.shape[-2] * features.shape[-1])
-                                               ).reshape(lead + (POSE_DIM,))  # fmt: skip
+        return self.motion_net.param_regressor(
+            features.reshape(-1, features.shape[-2] * features.shape[-1])
+        ).reshape(lead + (POSE_DIM,))
 
     def forward(self, x: torch.Tensor, token_mask: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
         if x.dim() != 3 or x.shape[-1] != SIGNAL_DIM:
@@ -337,15 +368,27 @@ class JLMTracker(ModelTracker):
     41 for ``paper``, 21 for ``small``; growing windows at the start as the released evaluation does). Keyword
     arguments as :class:`~policies.base.ModelTracker` (``bf16=True`` runs the encoder under bf16 autocast)."""
 
-    def __init__(self, model: AvatarJLM, window: int | None = None, name: str = "jlm", start: str = "grow",
-                 bf16: bool = False, batch_size: int = 32, frame_chunk: int = 512) -> None:  # fmt: skip
+    def __init__(
+        self,
+        model: AvatarJLM,
+        window: int | None = None,
+        name: str = "jlm",
+        start: str = "grow",
+        bf16: bool = False,
+        batch_size: int = 32,
+        frame_chunk: int = 512,
+    ) -> None:
         if not isinstance(model, AvatarJLM):
             raise TypeError(f"JLMTracker needs an AvatarJLM model, got {type(model).__name__}")
         window = model.config.window if window is None else window
         if start != "grow":
-            raise ValueError("JLMTracker: AvatarJLM takes windows of any length; only start='grow' is supported")
+            raise ValueError(
+                "JLMTracker: AvatarJLM takes windows of any length; only start='grow' is supported"
+            )
         if window > model.config.max_frames:
-            raise ValueError(f"JLMTracker: window {window} exceeds the model's {model.config.max_frames} frames")
+            raise ValueError(
+                f"JLMTracker: window {window} exceeds the model's {model.config.max_frames} frames"
+            )
         super().__init__(model, window, name=name, start=start, bf16=bf16, batch_size=batch_size)
         self.frame_chunk = int(frame_chunk)
         self._cache: deque[torch.Tensor] = deque(maxlen=self.window)
@@ -355,8 +398,10 @@ class JLMTracker(ModelTracker):
 
     def _frame_tokens(self, signals: torch.Tensor) -> torch.Tensor:
         """(T, 54) -> (T, 45, D) per-frame tokens, in chunks of frames."""
-        parts = [self.model.frame_tokens(signals[None, a : a + self.frame_chunk].to(self.device))[0][0]
-                 for a in range(0, signals.shape[0], self.frame_chunk)]  # fmt: skip
+        parts = [
+            self.model.frame_tokens(signals[None, a : a + self.frame_chunk].to(self.device))[0][0]
+            for a in range(0, signals.shape[0], self.frame_chunk)
+        ]
         return torch.cat(parts)
 
     def _last_pose(self, windows: torch.Tensor) -> torch.Tensor:
@@ -405,7 +450,14 @@ def released_checkpoint(ckpt: dict[str, Any]) -> tuple[str, dict[str, torch.Tens
 
 
 REGISTRATION = LearnedTracker(
-    name="jlm", summary="AvatarJLM (ICCV 2023): joint-level tokens, spatial/temporal transformer",
-    demo_rank=3, model=AvatarJLM, configs=("small", "paper"), config_presets=CONFIGS,
-    loss=jlm_loss, tracker=JLMTracker, weights_files={"small": "jlm.pt"}, foreign_checkpoint=released_checkpoint,
-)  # fmt: skip
+    name="jlm",
+    summary="AvatarJLM (ICCV 2023): joint-level tokens, spatial/temporal transformer",
+    demo_rank=3,
+    model=AvatarJLM,
+    configs=("small", "paper"),
+    config_presets=CONFIGS,
+    loss=jlm_loss,
+    tracker=JLMTracker,
+    weights_files={"small": "jlm.pt"},
+    foreign_checkpoint=released_checkpoint,
+)

@@ -9,7 +9,9 @@ import torch.nn.functional as F
 from torch import nn
 
 
-def encoder_layer_forward(layer: nn.TransformerEncoderLayer, x: torch.Tensor, last_only: bool = False) -> torch.Tensor:
+def encoder_layer_forward(
+    layer: nn.TransformerEncoderLayer, x: torch.Tensor, last_only: bool = False
+) -> torch.Tensor:
     """A post-norm ``nn.TransformerEncoderLayer`` (ReLU, batch_first) on (N, L, D), written out: the same
     numbers as ``layer(x)``, but faster on CPU for many short sequences than PyTorch's fused path.
     ``last_only``: the output at the last position only, (N, 1, D), attending to all L positions: what a

@@ -12,8 +12,8 @@ label is set; hand alignment compares the global wrist positions.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from collections.abc import Mapping
+from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F
@@ -164,15 +164,28 @@ def make_targets(batch: Mapping[str, Tensor]) -> Targets:
     """Targets of a :mod:`policies.data` batch (GT root-relative FK recomputed from the GT pose)."""
     with torch.no_grad():
         rr = root_relative_positions(batch["pose"], batch["offsets"])
-    return Targets(pose=batch["pose"].float(), positions=batch["positions"].float(), root_relative=rr,
-                   head=tracked_head_position(batch["signal"].float()), contacts=batch["contacts"].float(),
-                   floor=batch["floor"].float(), offsets=batch["offsets"].float())  # fmt: skip
+    return Targets(
+        pose=batch["pose"].float(),
+        positions=batch["positions"].float(),
+        root_relative=rr,
+        head=tracked_head_position(batch["signal"].float()),
+        contacts=batch["contacts"].float(),
+        floor=batch["floor"].float(),
+        offsets=batch["offsets"].float(),
+    )
 
 
 def _last(t: Targets) -> Targets:
     """Targets of the last frame only (for trackers that output one frame)."""
-    return Targets(t.pose[:, -1], t.positions[:, -1], t.root_relative[:, -1], t.head[:, -1],
-                   t.contacts[:, -1], t.floor, t.offsets)  # fmt: skip
+    return Targets(
+        t.pose[:, -1],
+        t.positions[:, -1],
+        t.root_relative[:, -1],
+        t.head[:, -1],
+        t.contacts[:, -1],
+        t.floor,
+        t.offsets,
+    )
 
 
 def jlm_pose_terms(pose: Tensor, t: Targets, w: JLMLossWeights, prefix: str = "") -> dict[str, Tensor]:
@@ -193,46 +206,63 @@ def jlm_pose_terms(pose: Tensor, t: Targets, w: JLMLossWeights, prefix: str = ""
     return {prefix + k: v for k, v in terms.items()}
 
 
-def jlm_loss(outputs: Mapping[str, Tensor], t: Targets, w: JLMLossWeights = JLMLossWeights()
-             ) -> tuple[Tensor, dict[str, Tensor]]:  # fmt: skip
+def jlm_loss(
+    outputs: Mapping[str, Tensor], t: Targets, w: JLMLossWeights = JLMLossWeights()
+) -> tuple[Tensor, dict[str, Tensor]]:
     """AvatarJLM as released: every pose term on the final pose, plus the stage-1 head-relative position
     term (``w.stage1_pose_terms`` adds the pose terms on the stage-1 pose as well, an option)."""
     terms = jlm_pose_terms(outputs["pose"], t, w)
     if w.stage1_pose_terms and "stage1_pose" in outputs:
         terms.update(jlm_pose_terms(outputs["stage1_pose"], t, w, prefix="stage1_"))
     if "stage1_positions" in outputs:
-        terms["stage1_positions"] = w.stage1_positions * stage1_position_loss(outputs["stage1_positions"],
-                                                                              t.positions)  # fmt: skip
+        terms["stage1_positions"] = w.stage1_positions * stage1_position_loss(
+            outputs["stage1_positions"], t.positions
+        )
     return sum(terms.values()), terms
 
 
-def avatarposer_loss(outputs: Mapping[str, Tensor], t: Targets, root: float = 0.02, local: float = 1.0,
-                     positions: float = 1.0) -> tuple[Tensor, dict[str, Tensor]]:  # fmt: skip
+def avatarposer_loss(
+    outputs: Mapping[str, Tensor], t: Targets, root: float = 0.02, local: float = 1.0, positions: float = 1.0
+) -> tuple[Tensor, dict[str, Tensor]]:
     """AvatarPoser: L1 root orientation (0.02), local rotations (1), root-relative FK positions (1),
     on the frames the tracker outputs (the last one for a (B, 132) output)."""
     pose = outputs["pose"]
     tt = _last(t) if pose.dim() == 2 else t
     rr = root_relative_positions(pose, tt.offsets)
-    terms = {"root": root * root_orientation_loss(pose, tt.pose),
-             "local": local * local_rotation_loss(pose, tt.pose),
-             "fk_positions": positions * fk_position_loss(rr, tt.root_relative)}  # fmt: skip
+    terms = {
+        "root": root * root_orientation_loss(pose, tt.pose),
+        "local": local * local_rotation_loss(pose, tt.pose),
+        "fk_positions": positions * fk_position_loss(rr, tt.root_relative),
+    }
     return sum(terms.values()), terms
 
 
-def agrol_loss(outputs: Mapping[str, Tensor], t: Targets, rotation: float = 1.0, positions: float = 1.0,
-               velocity: float = 1.0) -> tuple[Tensor, dict[str, Tensor]]:  # fmt: skip
+def agrol_loss(
+    outputs: Mapping[str, Tensor],
+    t: Targets,
+    rotation: float = 1.0,
+    positions: float = 1.0,
+    velocity: float = 1.0,
+) -> tuple[Tensor, dict[str, Tensor]]:
     """AGRoL: MSE on the 6D rotations, on root-relative FK joint positions and on the frame-to-frame
     change of the 6D rotations (its velocity term)."""
     pose = outputs["pose"]
     rr = root_relative_positions(pose, t.offsets)
-    terms = {"rotation": rotation * F.mse_loss(pose, t.pose),
-             "positions": positions * F.mse_loss(rr, t.root_relative),
-             "velocity": velocity * F.mse_loss(pose[:, 1:] - pose[:, :-1], t.pose[:, 1:] - t.pose[:, :-1])}
+    terms = {
+        "rotation": rotation * F.mse_loss(pose, t.pose),
+        "positions": positions * F.mse_loss(rr, t.root_relative),
+        "velocity": velocity * F.mse_loss(pose[:, 1:] - pose[:, :-1], t.pose[:, 1:] - t.pose[:, :-1]),
+    }
     return sum(terms.values()), terms
 
 
-def random_token_mask(batch: int, window: int, generator: torch.Generator, per_frame: int = 2,
-                      tracked: tuple[int, ...] = (HEAD,) + HANDS) -> Tensor:  # fmt: skip
+def random_token_mask(
+    batch: int,
+    window: int,
+    generator: torch.Generator,
+    per_frame: int = 2,
+    tracked: tuple[int, ...] = (HEAD,) + HANDS,
+) -> Tensor:
     """AvatarJLM's masked training: (B, W, 22) bool, True on ``per_frame`` random non-tracked joints of
     every frame (their tokens are set to 0.01 by the model)."""
     candidates = torch.tensor([j for j in range(NUM_JOINTS) if j not in tracked])
@@ -241,4 +271,3 @@ def random_token_mask(batch: int, window: int, generator: torch.Generator, per_f
     mask = torch.zeros(batch, window, NUM_JOINTS, dtype=torch.bool)
     mask.scatter_(-1, pick, True)
     return mask
-

@@ -32,7 +32,8 @@ from policies.base import ModelTracker
 
 #: Where shipped weight files live.
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
-#: Tensor dtypes a weight file can be exported with (``export_weights``, ``--export-dtype``, ``train-export``).
+#: Tensor dtypes a weight file can be exported with (``export_weights``, ``--export-dtype``,
+#: ``train-export``).
 EXPORT_DTYPES = ("float16", "bfloat16", "float32")
 
 LossFn = Callable[..., tuple[torch.Tensor, dict[str, torch.Tensor]]]
@@ -78,14 +79,18 @@ class LearnedTracker(TrackerRegistration):
         known = {f.name for f in fields(base)}
         unknown = set(overrides) - known
         if unknown:
-            raise ValueError(f"{self.spec(config)}: unknown config fields {sorted(unknown)}; known: {sorted(known)}")
+            raise ValueError(
+                f"{self.spec(config)}: unknown config fields {sorted(unknown)}; known: {sorted(known)}"
+            )
         return replace(base, **overrides)
 
     def build_model(self, config: str = "", **overrides: Any) -> nn.Module:
         """A freshly initialised model (training, benchmarks)."""
         return self.model(self.model_config(config, **overrides))
 
-    def tracker_for(self, model: nn.Module, spec: str, weights_digest: str = "", **kwargs: Any) -> ModelTracker:
+    def tracker_for(
+        self, model: nn.Module, spec: str, weights_digest: str = "", **kwargs: Any
+    ) -> ModelTracker:
         """The streaming tracker around ``model`` (the model's own window unless given); ``weights_digest``
         names the weight file it came from (:func:`file_digest`) in the tracker's fingerprint."""
         kwargs.setdefault("window", model.config.window)
@@ -102,13 +107,16 @@ class LearnedTracker(TrackerRegistration):
         default = f"{self.name}-{config}.pt" if config else f"{self.name}.pt"
         return WEIGHTS_DIR / self.weights_files.get(config, default)
 
-    def build(self, config: str = "", weights: str | Path | None = None, device: str = "cpu",
-              **kwargs: Any) -> Tracker:  # fmt: skip
+    def build(
+        self, config: str = "", weights: str | Path | None = None, device: str = "cpu", **kwargs: Any
+    ) -> Tracker:
         spec = self.spec(config)
         path = Path(weights) if weights is not None else self.default_weights(config)
         if not path.is_file():
-            how = (f"pass --weights PATH, or train them with `jlm-env train --tracker {spec}` "
-                   f"(the trainer writes {self.default_weights(config)} with --export)")  # fmt: skip
+            how = (
+                f"pass --weights PATH, or train them with `jlm-env train --tracker {spec}` "
+                f"(the trainer writes {self.default_weights(config)} with --export)"
+            )
             raise FileNotFoundError(f"no weights for tracker {spec!r} at {path}: {how}")
         model, stored = self.read_weights(path, device=device)
         if config and stored not in (spec, self.name):
@@ -125,21 +133,27 @@ class LearnedTracker(TrackerRegistration):
         else:
             missing = [k for k in ("config", "state_dict", "tracker") if k not in ckpt]
             if missing:
-                raise ValueError(f"{path}: missing key(s) {missing}; expected a file written by "
-                                 "policies.registration.save_weights" +
-                                 (" or a released checkpoint" if self.foreign_checkpoint else ""))  # fmt: skip
+                raise ValueError(
+                    f"{path}: missing key(s) {missing}; expected a file written by "
+                    "policies.registration.save_weights"
+                    + (" or a released checkpoint" if self.foreign_checkpoint else "")
+                )
             spec, state = str(ckpt["tracker"]), ckpt["state_dict"]
             if spec != self.name and not spec.startswith(self.name + ":"):
                 raise ValueError(f"{path} holds weights of tracker {spec!r}, not {self.name!r}")
             known = {f.name for f in fields(self.model.config_class)}
             unknown = set(ckpt["config"]) - known
             if unknown:
-                raise ValueError(f"{path}: config field(s) {sorted(unknown)} unknown to {self.model.__name__}")
+                raise ValueError(
+                    f"{path}: config field(s) {sorted(unknown)} unknown to {self.model.__name__}"
+                )
             model = self.model(self.model.config_class(**ckpt["config"]))
         result = model.load_state_dict(state, strict=False)
         if result.missing_keys or result.unexpected_keys:
-            raise ValueError(f"{path}: state dict does not match {type(model).__name__} ({spec}): "
-                             f"missing {result.missing_keys[:8]}, unexpected {result.unexpected_keys[:8]}")  # fmt: skip
+            raise ValueError(
+                f"{path}: state dict does not match {type(model).__name__} ({spec}): "
+                f"missing {result.missing_keys[:8]}, unexpected {result.unexpected_keys[:8]}"
+            )
         return model.to(device).eval(), spec
 
 
@@ -147,7 +161,9 @@ def learned(spec: str) -> tuple[LearnedTracker, str]:
     """(registration, configuration) of a learned tracker's spec, or a clear error."""
     registration, config = parse_spec(spec)
     if not isinstance(registration, LearnedTracker):
-        raise ValueError(f"tracker {registration.name!r} is not trainable (it has no LearnedTracker registration)")
+        raise ValueError(
+            f"tracker {registration.name!r} is not trainable (it has no LearnedTracker registration)"
+        )
     return registration, registration.check_config(config)
 
 
@@ -202,8 +218,10 @@ def load_tracker(path: str | Path, device: str | torch.device = "cpu", **kwargs:
         readers = [r for r in registrations() if isinstance(r, LearnedTracker) and r.foreign_checkpoint]
         registration = next((r for r in readers if r.foreign_checkpoint(ckpt) is not None), None)
         if registration is None:
-            raise ValueError(f"{path}: missing key(s) {[k for k in ('config', 'state_dict', 'tracker') if k not in ckpt]}"
-                             "; expected a file written by policies.registration.save_weights")  # fmt: skip
+            raise ValueError(
+                f"{path}: missing key(s) {[k for k in ('config', 'state_dict', 'tracker') if k not in ckpt]}"
+                "; expected a file written by policies.registration.save_weights"
+            )
     model, spec = registration.read_weights(path, device=device)
     return registration.tracker_for(model, spec, file_digest(path), **kwargs)
 

@@ -57,5 +57,9 @@ class TPoseTracker(Tracker):
         return tpose_poses(check_signals(signals))
 
 
-REGISTRATION = FixedTracker(name="tpose", summary="the rest pose turned to the head's heading (no learning)",
-                            demo_rank=0, factory=TPoseTracker)
+REGISTRATION = FixedTracker(
+    name="tpose",
+    summary="the rest pose turned to the head's heading (no learning)",
+    demo_rank=0,
+    factory=TPoseTracker,
+)

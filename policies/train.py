@@ -56,8 +56,9 @@ VAL_METRICS: tuple[str, ...] = ("MPJPE", "MPJRE", "Jitter", "MPJVE", "H-PE", "U-
 # ----------------------------------------------------------------------------------------- evaluation
 
 
-def evaluate_tracker(tracker: Tracker, clips: Sequence[MotionClip], max_frames: int = 0,
-                     progress: bool = False) -> dict[str, float]:  # fmt: skip
+def evaluate_tracker(
+    tracker: Tracker, clips: Sequence[MotionClip], max_frames: int = 0, progress: bool = False
+) -> dict[str, float]:
     """Unweighted mean over clips of the kinematic metrics of head-aligned ``tracker.predict``, each clip
     cut to its first ``max_frames`` predicted frames (0 = all): the harness's pipeline without physics."""
     rows = []
@@ -66,8 +67,16 @@ def evaluate_tracker(tracker: Tracker, clips: Sequence[MotionClip], max_frames: 
             clip = clip[: max_frames + 1]
         placed = place_on_clip(tracker.predict(clip_signals(clip)), clip)
         gt = target_frames(clip)
-        rows.append(kinematic_metrics(placed.joint_positions, gt.joint_positions, placed.local_rotations,
-                                      gt.local_rotations, floor_of(clip), fps=clip.fps))  # fmt: skip
+        rows.append(
+            kinematic_metrics(
+                placed.joint_positions,
+                gt.joint_positions,
+                placed.local_rotations,
+                gt.local_rotations,
+                floor_of(clip),
+                fps=clip.fps,
+            )
+        )
     return mean_over_sequences(rows)
 
 
@@ -99,7 +108,11 @@ class RunState:
 
 
 def rng_states() -> dict[str, Any]:
-    st: dict[str, Any] = {"python": random.getstate(), "numpy": np.random.get_state(), "torch": torch.get_rng_state()}
+    st: dict[str, Any] = {
+        "python": random.getstate(),
+        "numpy": np.random.get_state(),
+        "torch": torch.get_rng_state(),
+    }
     if torch.cuda.is_available():
         st["cuda"] = torch.cuda.get_rng_state_all()
     return st
@@ -113,8 +126,15 @@ def set_rng_states(st: dict[str, Any]) -> None:
         torch.cuda.set_rng_state_all(st["cuda"])
 
 
-def save_checkpoint(path: Path, cfg: TrainConfig, model: nn.Module, optimizer: torch.optim.Optimizer,
-                    scheduler: Any, state: RunState, world: int) -> None:  # fmt: skip
+def save_checkpoint(
+    path: Path,
+    cfg: TrainConfig,
+    model: nn.Module,
+    optimizer: torch.optim.Optimizer,
+    scheduler: Any,
+    state: RunState,
+    world: int,
+) -> None:
     """Write ``checkpoint.pt`` atomically on rank 0 (every rank's RNG state, gathered)."""
     rngs: Any = rng_states()
     if world > 1:
@@ -123,20 +143,37 @@ def save_checkpoint(path: Path, cfg: TrainConfig, model: nn.Module, optimizer: t
         rngs = gathered
     if _rank() != 0:
         return
-    payload = {"model": model.state_dict(), "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(),
-               "step": state.step, "best": state.best, "elapsed_s": state.elapsed, "skipped": state.skipped,
-               "rng": rngs, "sampler": {"seed": cfg.seed, "step": state.step}, "train_config": asdict(cfg)}  # fmt: skip
+    payload = {
+        "model": model.state_dict(),
+        "optimizer": optimizer.state_dict(),
+        "scheduler": scheduler.state_dict(),
+        "step": state.step,
+        "best": state.best,
+        "elapsed_s": state.elapsed,
+        "skipped": state.skipped,
+        "rng": rngs,
+        "sampler": {"seed": cfg.seed, "step": state.step},
+        "train_config": asdict(cfg),
+    }
     atomic_write(path, lambda f: torch.save(payload, f))
 
 
-def load_checkpoint(path: Path, cfg: TrainConfig, model: nn.Module, optimizer: torch.optim.Optimizer,
-                    scheduler: Any, device: torch.device) -> RunState:  # fmt: skip
+def load_checkpoint(
+    path: Path,
+    cfg: TrainConfig,
+    model: nn.Module,
+    optimizer: torch.optim.Optimizer,
+    scheduler: Any,
+    device: torch.device,
+) -> RunState:
     """Restore a run from ``checkpoint.pt`` (refused when written by another tracker or step count)."""
     ck = torch.load(path, map_location=device, weights_only=False)
     written = ck["train_config"]
     if written["tracker"] != cfg.tracker or written["steps"] != cfg.steps:
-        raise ValueError(f"{path}: written by a run with tracker/steps {written['tracker']}/{written['steps']}, "
-                         f"not {cfg.tracker}/{cfg.steps}")  # fmt: skip
+        raise ValueError(
+            f"{path}: written by a run with tracker/steps {written['tracker']}/{written['steps']}, "
+            f"not {cfg.tracker}/{cfg.steps}"
+        )
     model.load_state_dict(ck["model"])
     optimizer.load_state_dict(ck["optimizer"])
     scheduler.load_state_dict(ck["scheduler"])
@@ -147,11 +184,24 @@ def load_checkpoint(path: Path, cfg: TrainConfig, model: nn.Module, optimizer: t
     return state
 
 
-def export_weights_of_run(path: Path, model: nn.Module, spec: str, cfg: TrainConfig, state: RunState,
-                          metrics: dict[str, float] | None) -> None:  # fmt: skip
+def export_weights_of_run(
+    path: Path,
+    model: nn.Module,
+    spec: str,
+    cfg: TrainConfig,
+    state: RunState,
+    metrics: dict[str, float] | None,
+) -> None:
     """A weight file of the model as trained so far, with the run's configuration and validation."""
-    save_weights(path, model, spec, step=state.step, protocol=cfg.protocol, train_config=asdict(cfg),
-                 val_metrics=metrics)  # fmt: skip
+    save_weights(
+        path,
+        model,
+        spec,
+        step=state.step,
+        protocol=cfg.protocol,
+        train_config=asdict(cfg),
+        val_metrics=metrics,
+    )
 
 
 def weights_digest(model: nn.Module) -> str:
@@ -270,14 +320,22 @@ def _any_rank(flag: bool, world: int, device: torch.device) -> bool:
     return bool(t.item())
 
 
-def validation_tracker(registration: LearnedTracker, model: nn.Module, spec: str, cfg: TrainConfig) -> Tracker:
+def validation_tracker(
+    registration: LearnedTracker, model: nn.Module, spec: str, cfg: TrainConfig
+) -> Tracker:
     """The registration's tracker around the model being trained (causal windows unless ``offline_eval``)."""
-    return registration.tracker_for(model, spec, bf16=cfg.bf16, **({"offline": True} if cfg.offline_eval else {}))
+    return registration.tracker_for(
+        model, spec, bf16=cfg.bf16, **({"offline": True} if cfg.offline_eval else {})
+    )
 
 
-def train(cfg: TrainConfig, train_clips: Sequence[MotionClip] | None = None,
-          test_clips: Sequence[MotionClip] | None = None, resume: bool = False,
-          progress: bool = True) -> dict[str, Any]:  # fmt: skip
+def train(
+    cfg: TrainConfig,
+    train_clips: Sequence[MotionClip] | None = None,
+    test_clips: Sequence[MotionClip] | None = None,
+    resume: bool = False,
+    progress: bool = True,
+) -> dict[str, Any]:
     """Train (or resume) one run; returns a summary (steps, minutes, final/best metrics, paths)."""
     registration, config = learned(cfg.spec)
     spec = registration.spec(config)
@@ -298,7 +356,9 @@ def train(cfg: TrainConfig, train_clips: Sequence[MotionClip] | None = None,
     random.seed(cfg.seed)
     np.random.seed(cfg.seed)
     torch.manual_seed(cfg.seed)
-    raw_model = registration.build_model(config, **model_overrides(cfg, registration.model.config_class)).to(device)
+    raw_model = registration.build_model(config, **model_overrides(cfg, registration.model.config_class)).to(
+        device
+    )
     if cfg.masked_training and not hasattr(raw_model, "frame_tokens"):
         raise ValueError(f"--masked-training: {spec} takes no token mask (AvatarJLM's masked training)")
     optimizer = torch.optim.Adam(raw_model.parameters(), lr=cfg.lr)
@@ -315,21 +375,36 @@ def train(cfg: TrainConfig, train_clips: Sequence[MotionClip] | None = None,
         print(f"note: --resume given but {ckpt_path} does not exist; starting from step 0", file=sys.stderr)
     model = raw_model
     if world > 1:
-        model = nn.parallel.DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
+        model = nn.parallel.DistributedDataParallel(
+            model, device_ids=[device.index] if device.type == "cuda" else None
+        )
 
     # ---- data: batches are pure functions of (seed, rank, step), so the sampler state is the step
-    wcfg = WindowConfig(window=int(raw_model.config.window), batch_size=cfg.batch_size,
-                        augment=AugmentConfig(cfg.mirror_probability, cfg.max_yaw_degrees))  # fmt: skip
+    wcfg = WindowConfig(
+        window=int(raw_model.config.window),
+        batch_size=cfg.batch_size,
+        augment=AugmentConfig(cfg.mirror_probability, cfg.max_yaw_degrees),
+    )
     dataset = WindowBatches(train_clips, wcfg, seed=cfg.seed, rank=rank, num_steps=cfg.steps)
-    loader = torch.utils.data.DataLoader(dataset, batch_size=None, sampler=range(state.step, cfg.steps),
-                                         num_workers=cfg.workers, generator=torch.Generator())  # fmt: skip
+    loader = torch.utils.data.DataLoader(
+        dataset,
+        batch_size=None,
+        sampler=range(state.step, cfg.steps),
+        num_workers=cfg.workers,
+        generator=torch.Generator(),
+    )
     val_clips = _pick(test_clips, cfg.val_clips)
     log = RunLog(out, state.step, enabled=master)
     mask_gen = torch.Generator()
 
     model.train()
-    bar = tqdm(total=cfg.steps, initial=state.step, desc=f"train {spec}", disable=not (progress and master),
-               dynamic_ncols=True)  # fmt: skip
+    bar = tqdm(
+        total=cfg.steps,
+        initial=state.step,
+        desc=f"train {spec}",
+        disable=not (progress and master),
+        dynamic_ncols=True,
+    )
     t_start, last_metrics, stopped_early, bad_steps = time.perf_counter() - state.elapsed, None, False, 0
     for batch in loader:
         batch = to_device(batch, device)
@@ -345,30 +420,45 @@ def train(cfg: TrainConfig, train_clips: Sequence[MotionClip] | None = None,
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         # The norm is taken after DDP's all-reduce, so every rank takes the same decision.
-        grad_norm = nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip if cfg.grad_clip > 0 else math.inf)
+        grad_norm = nn.utils.clip_grad_norm_(
+            model.parameters(), cfg.grad_clip if cfg.grad_clip > 0 else math.inf
+        )
         if torch.isfinite(grad_norm):
             optimizer.step()
             bad_steps = 0
         else:  # a non-finite loss or gradient: skip this update rather than poison the weights
             state.skipped, bad_steps = state.skipped + 1, bad_steps + 1
             if bad_steps > MAX_BAD_STEPS:
-                raise FloatingPointError(f"{spec}: {bad_steps} consecutive steps with a non-finite loss/gradient "
-                                         f"(last at step {state.step + 1}); try a lower --lr or no --bf16")  # fmt: skip
+                raise FloatingPointError(
+                    f"{spec}: {bad_steps} consecutive steps with a non-finite loss/gradient "
+                    f"(last at step {state.step + 1}); try a lower --lr or no --bf16"
+                )
         scheduler.step()
         state.step += 1
         state.elapsed = time.perf_counter() - t_start
         bar.update(1)
         if state.step % cfg.log_every == 0 or state.step == cfg.steps:
-            log.log_train({"step": state.step, "loss": loss.item(), "lr": scheduler.get_last_lr()[0],
-                           "elapsed_s": state.elapsed, "grad_norm": grad_norm.item(), "skipped": state.skipped,
-                           **{k: v.item() for k, v in terms.items()}})  # fmt: skip
+            log.log_train(
+                {
+                    "step": state.step,
+                    "loss": loss.item(),
+                    "lr": scheduler.get_last_lr()[0],
+                    "elapsed_s": state.elapsed,
+                    "grad_norm": grad_norm.item(),
+                    "skipped": state.skipped,
+                    **{k: v.item() for k, v in terms.items()},
+                }
+            )
             bar.set_postfix(loss=f"{loss.item():.4f}")
-        out_of_time = _any_rank(cfg.max_minutes > 0 and state.elapsed / 60.0 >= cfg.max_minutes, world, device)
+        out_of_time = _any_rank(
+            cfg.max_minutes > 0 and state.elapsed / 60.0 >= cfg.max_minutes, world, device
+        )
         last = state.step == cfg.steps or out_of_time
         if master and ((cfg.val_every and state.step % cfg.val_every == 0) or last):
             raw_model.eval()
-            last_metrics = evaluate_tracker(validation_tracker(registration, raw_model, spec, cfg), val_clips,
-                                            cfg.val_frames)  # fmt: skip
+            last_metrics = evaluate_tracker(
+                validation_tracker(registration, raw_model, spec, cfg), val_clips, cfg.val_frames
+            )
             raw_model.train()
             log.log_val(state.step, last_metrics)
             bar.set_postfix(loss=f"{loss.item():.4f}", mpjpe=f"{last_metrics['MPJPE']:.2f}")
@@ -381,28 +471,52 @@ def train(cfg: TrainConfig, train_clips: Sequence[MotionClip] | None = None,
             stopped_early = True
             break
         if out_of_time:
-            print(f"note: --max-minutes {cfg.max_minutes} reached at step {state.step} of {cfg.steps}", file=sys.stderr)
+            print(
+                f"note: --max-minutes {cfg.max_minutes} reached at step {state.step} of {cfg.steps}",
+                file=sys.stderr,
+            )
             break
     bar.close()
-    summary: dict[str, Any] = {"tracker": spec, "steps": state.step, "planned_steps": cfg.steps,
-                               "train_minutes": state.elapsed / 60.0, "world_size": world, "rank": rank,
-                               "out": str(out), "weights_sha256": weights_digest(raw_model)}  # fmt: skip
+    summary: dict[str, Any] = {
+        "tracker": spec,
+        "steps": state.step,
+        "planned_steps": cfg.steps,
+        "train_minutes": state.elapsed / 60.0,
+        "world_size": world,
+        "rank": rank,
+        "out": str(out),
+        "weights_sha256": weights_digest(raw_model),
+    }
     if master and not stopped_early:
         export_weights_of_run(out / "last.pt", raw_model, spec, cfg, state, last_metrics)
         summary.update(last_val=last_metrics, best_val_mpjpe=state.best)
         if cfg.test_eval:
-            summary.update(evaluate_best_weights(registration, spec, cfg, out / "best.pt", test_clips, device, progress))
+            summary.update(
+                evaluate_best_weights(registration, spec, cfg, out / "best.pt", test_clips, device, progress)
+            )
         atomic_write_json(out / "summary.json", summary)
     log.close()
     return summary
 
 
-def evaluate_best_weights(registration: LearnedTracker, spec: str, cfg: TrainConfig, weights: Path,
-                    clips: Sequence[MotionClip], device: torch.device, progress: bool) -> dict[str, Any]:  # fmt: skip
+def evaluate_best_weights(
+    registration: LearnedTracker,
+    spec: str,
+    cfg: TrainConfig,
+    weights: Path,
+    clips: Sequence[MotionClip],
+    device: torch.device,
+    progress: bool,
+) -> dict[str, Any]:
     """The best weights on the whole test split (``--test-eval``), for the run's summary."""
     model, _ = registration.read_weights(weights, device=device)
     t0 = time.perf_counter()
-    test = evaluate_tracker(validation_tracker(registration, model, spec, cfg), clips, cfg.test_frames, progress)
-    return {"test": test, "test_eval_minutes": (time.perf_counter() - t0) / 60.0,
-            "test_protocol": "offline windows" if cfg.offline_eval else "causal sliding window",
-            "test_frames_per_clip": cfg.test_frames or "all"}  # fmt: skip
+    test = evaluate_tracker(
+        validation_tracker(registration, model, spec, cfg), clips, cfg.test_frames, progress
+    )
+    return {
+        "test": test,
+        "test_eval_minutes": (time.perf_counter() - t0) / 60.0,
+        "test_protocol": "offline windows" if cfg.offline_eval else "causal sliding window",
+        "test_frames_per_clip": cfg.test_frames or "all",
+    }

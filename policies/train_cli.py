@@ -21,21 +21,25 @@ EXPORT_DTYPES = ("float16", "bfloat16", "float32")
 HELPS = {
     "tracker": "a learned tracker: avatarposer | agrol-mlp | jlm | a plugin's name",
     "config": "named configuration of the tracker (jlm: small | paper; default: the tracker's first)",
-    "protocol": "data protocol (cmu-sample, cmu-sample-xsub, ...)", "out": "run folder (runs/NAME)",
+    "protocol": "data protocol (cmu-sample, cmu-sample-xsub, ...)",
+    "out": "run folder (runs/NAME)",
     "lr_decay_at": "fraction of the steps after which the LR drops by --lr-gamma",
-    "window": "window frames (0 = the model's)", "val_every": "validate every N steps (0 = at the end only)",
+    "window": "window frames (0 = the model's)",
+    "val_every": "validate every N steps (0 = at the end only)",
     "dropout": "dropout of the transformer layers (< 0 = the model's)",
     "model_options": "other fields of the model's configuration, e.g. token_dim=32,ff_dim=64 (jlm) "
-                     "(stored in the weight file)",
+    "(stored in the weight file)",
     "val_clips": "test clips for interval validation (0 = all)",
-    "val_frames": "frames per validation clip (0 = all)", "workers": "DataLoader worker processes",
-    "threads": "torch threads (0 = default)", "max_minutes": "wall-clock budget for training (0 = none)",
+    "val_frames": "frames per validation clip (0 = all)",
+    "workers": "DataLoader worker processes",
+    "threads": "torch threads (0 = default)",
+    "max_minutes": "wall-clock budget for training (0 = none)",
     "stop_after": "checkpoint and stop at this step (to test --resume)",
     "test_eval": "evaluate the best weights on the whole test split at the end",
     "masked_training": "AvatarJLM random token masking (jlm)",
     "test_frames": "frames per clip of the final test evaluation (0 = all)",
     "offline_eval": "evaluate with offline full windows (AGRoL's protocol)",
-}  # fmt: skip
+}
 
 
 def _add_arguments(p: argparse.ArgumentParser) -> None:
@@ -46,10 +50,16 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
         if isinstance(default, bool):
             p.add_argument(flag, action="store_true", help=HELPS.get(f.name))
         else:
-            p.add_argument(flag, type=type(default), default=default, help=HELPS.get(f.name, f"default {default}"))
+            p.add_argument(
+                flag, type=type(default), default=default, help=HELPS.get(f.name, f"default {default}")
+            )
     p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt if it exists")
-    p.add_argument("--export", default="", help="also copy the best weights to this path (policies/weights/x.pt)")
-    p.add_argument("--export-dtype", default="float16", choices=EXPORT_DTYPES, help="dtype of the exported tensors")
+    p.add_argument(
+        "--export", default="", help="also copy the best weights to this path (policies/weights/x.pt)"
+    )
+    p.add_argument(
+        "--export-dtype", default="float16", choices=EXPORT_DTYPES, help="dtype of the exported tensors"
+    )
 
 
 def run_train(args: argparse.Namespace) -> int:
@@ -60,7 +70,9 @@ def run_train(args: argparse.Namespace) -> int:
     try:
         cfg = TrainConfig(**{f.name: getattr(args, f.name) for f in fields(TrainConfig)})
         registration, _ = learned(cfg.spec)
-        model_overrides(cfg, registration.model.config_class)  # bad options fail here, before any data is read
+        model_overrides(
+            cfg, registration.model.config_class
+        )  # bad options fail here, before any data is read
     except ValueError as err:
         print(f"jlm-env train: {err}", file=sys.stderr)
         return 2
@@ -96,10 +108,13 @@ def run_curves(args: argparse.Namespace) -> int:
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``train``, ``train-export`` and ``train-curves`` to the ``jlm-env`` command."""
-    p = subparsers.add_parser("train", help="train a learned tracker (AvatarJLM, AvatarPoser, AGRoL-MLP, plugins)",
-                              description="Train a tracker on a protocol's train split, validating on its test "
-                              "split; resumable (--resume), exact across a kill. Writes OUT/train.csv, val.csv, "
-                              "checkpoint.pt, best.pt and last.pt.")  # fmt: skip
+    p = subparsers.add_parser(
+        "train",
+        help="train a learned tracker (AvatarJLM, AvatarPoser, AGRoL-MLP, plugins)",
+        description="Train a tracker on a protocol's train split, validating on its test "
+        "split; resumable (--resume), exact across a kill. Writes OUT/train.csv, val.csv, "
+        "checkpoint.pt, best.pt and last.pt.",
+    )
     _add_arguments(p)
     p.set_defaults(func=run_train)
     e = subparsers.add_parser("train-export", help="copy a run's weight file for shipping (float16 tensors)")

@@ -45,8 +45,9 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         if self.steps < 1 or self.batch_size < 1 or self.lr <= 0:
-            raise ValueError(f"steps, batch_size and lr must be positive (got {self.steps}, {self.batch_size}, "
-                             f"{self.lr})")  # fmt: skip
+            raise ValueError(
+                f"steps, batch_size and lr must be positive (got {self.steps}, {self.batch_size}, {self.lr})"
+            )
         if not 0.0 < self.lr_decay_at <= 1.0:
             raise ValueError(f"lr_decay_at must be in (0, 1], got {self.lr_decay_at}")
         if self.dropout >= 1.0:
@@ -69,8 +70,9 @@ def parse_model_options(text: str, config_class: type) -> dict[str, Any]:
         key, sep, value = item.partition("=")
         key = key.strip()
         if not sep or key not in types:
-            raise ValueError(f"--model-options: expected FIELD=VALUE with FIELD one of {sorted(types)}, "
-                             f"got {item!r}")  # fmt: skip
+            raise ValueError(
+                f"--model-options: expected FIELD=VALUE with FIELD one of {sorted(types)}, got {item!r}"
+            )
         kind = types[key]
         try:
             if kind is bool:

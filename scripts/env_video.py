@@ -4,7 +4,8 @@ The predicted body is coloured by per-joint error (grey = right, red = 1 m off) 
 ground-truth ghost. The policy is the ground-truth action, optionally perturbed, so the colours mean
 something:
 
-    MUJOCO_GL=egl .venv/bin/python scripts/env_video.py --out runs/env.mp4 --clip 09_10 --seconds 4 --perturb 0.3
+    MUJOCO_GL=egl .venv/bin/python scripts/env_video.py --out runs/env.mp4 --clip 09_10 --seconds 4 \
+        --perturb 0.3
 """
 
 from __future__ import annotations
@@ -45,8 +46,14 @@ def main(argv: list[str] | None = None) -> int:
 
     import jlm_env  # noqa: F401  (registers the env)
 
-    env = gym.make("SparseBodyTrack-v0", data_dir=args.data, render_mode="rgb_array", width=args.width,
-                   height=args.height, physics=False)  # fmt: skip
+    env = gym.make(
+        "SparseBodyTrack-v0",
+        data_dir=args.data,
+        render_mode="rgb_array",
+        width=args.width,
+        height=args.height,
+        physics=False,
+    )
     u = env.unwrapped
     clip = u.clips[0] if args.clip is None else next((c for c in u.clips if c.clip_id == args.clip), None)
     if clip is None:
@@ -72,7 +79,8 @@ def main(argv: list[str] | None = None) -> int:
                 break
     env.close()
     print(
-        f"wrote {writer_path} ({len(errors)} frames, clip {clip.clip_id}, mean MPJPE {np.mean(errors) * 100:.1f} cm)"
+        f"wrote {writer_path} ({len(errors)} frames, clip {clip.clip_id}, "
+        f"mean MPJPE {np.mean(errors) * 100:.1f} cm)"
     )
     return 0
 

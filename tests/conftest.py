@@ -36,8 +36,9 @@ def make_synthetic_clip(num_frames: int = 120, fps: float = 60.0, seed: int = 0)
     local = axis_angle_to_matrix(aa)
     local[:, 0] = Y_UP_TO_Z_UP @ local[:, 0]
     trans = np.stack([0.5 * t, 0.1 * np.sin(t), 0.93 + 0.02 * np.sin(3 * t)], axis=-1)
-    return MotionClip(fps, trans, local, Skeleton.smpl("neutral").offsets, clip_id=f"synthetic{seed}",
-                      source="synthetic")  # fmt: skip
+    return MotionClip(
+        fps, trans, local, Skeleton.smpl("neutral").offsets, clip_id=f"synthetic{seed}", source="synthetic"
+    )
 
 
 @pytest.fixture

@@ -7,9 +7,9 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from conftest import make_synthetic_clip
 
 import jlm_env  # noqa: F401  (registers SparseBodyTrack-v0)
+from conftest import make_synthetic_clip
 from jlm_env.motion import MotionClip
 
 
@@ -27,8 +27,9 @@ def make_env(**kwargs: Any) -> gym.Env:
     return gym.make("SparseBodyTrack-v0", **kwargs)
 
 
-def rollout(env: gym.Env, policy: Callable[[gym.Env], np.ndarray], seed: int | None = 0,
-            options: dict | None = None) -> tuple[list, list, dict]:  # fmt: skip
+def rollout(
+    env: gym.Env, policy: Callable[[gym.Env], np.ndarray], seed: int | None = 0, options: dict | None = None
+) -> tuple[list, list, dict]:
     """Run one episode; returns (observations, rewards, last info)."""
     obs, info = env.reset(seed=seed, options=options)
     observations, rewards = [obs], []

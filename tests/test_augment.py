@@ -8,8 +8,16 @@ import pytest
 from jlm_env.motion import MotionClip
 from jlm_env.signals import sparse_signal
 from jlm_env.skeleton import MIRROR, forward_kinematics
-from policies.augment import (S_WORLD, AugmentConfig, augment_clip, mirror_clip, mirror_signal, rotate_clip,
-                              rotate_signal, sample_augmentation)  # fmt: skip
+from policies.augment import (
+    S_WORLD,
+    AugmentConfig,
+    augment_clip,
+    mirror_clip,
+    mirror_signal,
+    rotate_clip,
+    rotate_signal,
+    sample_augmentation,
+)
 from tests.conftest import make_synthetic_clip
 
 
@@ -67,16 +75,25 @@ def test_fk_of_augmented_target_matches_augmented_positions() -> None:
     # FK of the stored target rotations/offsets (what the losses use) reproduces the positions.
     pos, _ = forward_kinematics(aug.local_rotations, aug.root_translation, aug.offsets)
     expected = rotate_clip(clip.with_(root_translation=clip.root_translation), 0.0)  # unchanged copy
-    ref = mirror_clip(expected).joint_positions @ np.array(
-        [[np.cos(np.radians(75)), -np.sin(np.radians(75)), 0], [np.sin(np.radians(75)), np.cos(np.radians(75)), 0],
-         [0, 0, 1]]).T  # fmt: skip
+    ref = (
+        mirror_clip(expected).joint_positions
+        @ np.array(
+            [
+                [np.cos(np.radians(75)), -np.sin(np.radians(75)), 0],
+                [np.sin(np.radians(75)), np.cos(np.radians(75)), 0],
+                [0, 0, 1],
+            ]
+        ).T
+    )
     np.testing.assert_allclose(pos, ref, atol=1e-10)
 
 
 def test_sample_augmentation_respects_config_and_rejects_bad_config() -> None:
     rng = np.random.default_rng(0)
-    draws = [sample_augmentation(rng, AugmentConfig(mirror_probability=0.0, max_yaw_degrees=10.0))
-             for _ in range(50)]  # fmt: skip
+    draws = [
+        sample_augmentation(rng, AugmentConfig(mirror_probability=0.0, max_yaw_degrees=10.0))
+        for _ in range(50)
+    ]
     assert not any(m for m, _ in draws)
     assert all(abs(y) <= 10.0 for _, y in draws) and len({y for _, y in draws}) > 1
     with pytest.raises(ValueError):

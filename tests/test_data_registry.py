@@ -11,13 +11,20 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from jlm_env.data.dataset import load_split
+from jlm_env.data.dataset import DatasetIndex, find_motion_files, import_folder, load_split, read_motion_file
 from jlm_env.data.importers import ImportOptions, available_importers, register_importer
-from jlm_env.data.protocols import (DataSource, Protocol, available_protocols, get_protocol, register_protocol,
-                                    register_source)
+from jlm_env.data.protocols import (
+    NAMES,
+    DataSource,
+    Protocol,
+    available_protocols,
+    available_sources,
+    get_protocol,
+    get_source,
+    register_protocol,
+    register_source,
+)
 from jlm_env.data.retarget import MotionImportError
-from jlm_env.data.dataset import DatasetIndex, find_motion_files, import_folder, read_motion_file
-from jlm_env.data.protocols import NAMES, available_sources, get_source
 from jlm_env.motion import MotionClip
 from jlm_env.rotations import Y_UP_TO_Z_UP
 from jlm_env.skeleton import NUM_JOINTS, Skeleton

@@ -7,9 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from jlm_env.data.dataset import load_split
+from jlm_env.data.dataset import DatasetIndex, load_split
 from jlm_env.data.protocols import get_protocol
-from jlm_env.data.dataset import DatasetIndex
 from jlm_env.skeleton import Skeleton
 
 

@@ -1,4 +1,5 @@
-"""SparseBodyTrack-v0: registration, data, episodes, observations, actions, metrics, determinism, robustness."""
+"""SparseBodyTrack-v0: registration, data, episodes, observations, actions, metrics, determinism,
+robustness."""
 
 from __future__ import annotations
 
@@ -9,9 +10,9 @@ import tracemalloc
 import gymnasium as gym
 import numpy as np
 import pytest
-from env_helpers import env_clips, gt_policy, make_env, rollout
 
 import jlm_env
+from env_helpers import env_clips, gt_policy, make_env, rollout
 from jlm_env.data.contacts import contact_labels
 from jlm_env.envs.frame_kinematics import FrameKinematics
 from jlm_env.envs.noise import TrackerNoise, apply_tracker_noise, dropout_mask
@@ -108,8 +109,9 @@ def test_streaming_arrays_match_the_batched_path() -> None:
     pos, _ = forward_kinematics(local, trans, clip.offsets)
     np.testing.assert_allclose(rec.pred_positions, pos, atol=1e-12)
     np.testing.assert_allclose(rec.pred_positions[:, HEAD], head, atol=1e-12)  # head alignment: exact head
-    batched = kinematic_metrics(pos, clip.joint_positions[1:], local, clip.local_rotations[1:],
-                                rec.floor_height, 60.0)  # fmt: skip
+    batched = kinematic_metrics(
+        pos, clip.joint_positions[1:], local, clip.local_rotations[1:], rec.floor_height, 60.0
+    )
     for key, value in batched.items():
         assert info["metrics"][key] == pytest.approx(value, rel=1e-9), key
 
@@ -196,10 +198,15 @@ def test_predicted_translation_action_layout() -> None:
     assert info["joint_errors"][0] < 1e-6
 
 
-@pytest.mark.parametrize("bad, message", [
-    (np.zeros(131, np.float32), "shape"), (np.zeros((2, 132), np.float32), "shape"),
-    (np.full(132, np.nan, np.float32), "NaN"), (np.r_[np.zeros(131), np.inf].astype(np.float32), "inf"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "bad, message",
+    [
+        (np.zeros(131, np.float32), "shape"),
+        (np.zeros((2, 132), np.float32), "shape"),
+        (np.full(132, np.nan, np.float32), "NaN"),
+        (np.r_[np.zeros(131), np.inf].astype(np.float32), "inf"),
+    ],
+)
 def test_bad_actions_raise_value_error_naming_the_problem(bad, message) -> None:
     env = make_env(physics=False)
     env.reset(seed=0)
@@ -228,8 +235,9 @@ def test_degenerate_6d_columns_do_not_crash_mujoco() -> None:
 
 def test_segments_options_and_their_errors() -> None:
     env = make_env(physics=False)
-    _, rewards, info = rollout(env, gt_policy, seed=None,
-                               options={"clip_id": "synthetic1", "start_frame": 10, "num_frames": 7})  # fmt: skip
+    _, rewards, info = rollout(
+        env, gt_policy, seed=None, options={"clip_id": "synthetic1", "start_frame": 10, "num_frames": 7}
+    )
     assert len(rewards) == 7 and info["frame"] == 16 and info["record"].start_frame == 10
     starts = set()
     for seed in range(6):  # random clip and start, reported in the reset info

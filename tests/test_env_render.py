@@ -53,8 +53,14 @@ print(json.dumps(out))
 
 def test_check_env_without_warnings_and_rgb_array_rendering() -> None:
     env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
-    proc = subprocess.run([sys.executable, "-c", SCRIPT, str(HERE)], capture_output=True, text=True, env=env,
-                          timeout=300, cwd=HERE.parent)  # fmt: skip
+    proc = subprocess.run(
+        [sys.executable, "-c", SCRIPT, str(HERE)],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=300,
+        cwd=HERE.parent,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     out = json.loads(proc.stdout.strip().splitlines()[-1])
     if "no_gl" in out:
@@ -91,8 +97,14 @@ print(json.dumps({"shape": list(img.shape), "std": float(img.std())}))
 def test_headless_rendering_needs_no_mujoco_gl(first: str) -> None:
     """No MUJOCO_GL and no display: EGL is chosen by default, or (mujoco imported first) a clear error."""
     env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "DISPLAY", "WAYLAND_DISPLAY")}
-    proc = subprocess.run([sys.executable, "-c", HEADLESS, first], capture_output=True, text=True, env=env,
-                          timeout=120, cwd=HERE.parent)  # fmt: skip
+    proc = subprocess.run(
+        [sys.executable, "-c", HEADLESS, first],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=120,
+        cwd=HERE.parent,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     out = json.loads(proc.stdout.strip().splitlines()[-1])
     if first == "mujoco":

@@ -9,12 +9,19 @@ import json
 import numpy as np
 import pytest
 
+from conftest import make_synthetic_clip
 from jlm_env import pipeline
 from jlm_env.evaluation import harness
-from jlm_env.evaluation.results import (ACKNOWLEDGEMENT, GROUND_TRUTH, RunConfigMismatch, RunFolder,
-                                        metrics_document, per_clip_csv, summary_markdown)  # fmt: skip
+from jlm_env.evaluation.results import (
+    ACKNOWLEDGEMENT,
+    GROUND_TRUTH,
+    RunConfigMismatch,
+    RunFolder,
+    metrics_document,
+    per_clip_csv,
+    summary_markdown,
+)
 from jlm_env.skeleton import HEAD
-from conftest import make_synthetic_clip
 from test_evaluation_helpers import LagTracker, OracleTracker
 
 
@@ -30,8 +37,9 @@ def test_oracle_poses_score_zero_error(synthetic_clip):
 
 def test_head_alignment_puts_the_head_on_the_tracker(synthetic_clip):
     motion, _ = harness.tracker_motion(LagTracker(), synthetic_clip)
-    np.testing.assert_allclose(motion.joint_positions[:, HEAD], synthetic_clip.joint_positions[1:, HEAD],
-                               atol=1e-9)  # fmt: skip
+    np.testing.assert_allclose(
+        motion.joint_positions[:, HEAD], synthetic_clip.joint_positions[1:, HEAD], atol=1e-9
+    )
     ev = harness.score("lag", synthetic_clip, motion)
     assert ev.metrics["MPJPE"] > 1.0  # a rest-pose body is centimetres off
     assert ev.per_joint_error[HEAD] < 1e-6  # ... except the aligned head
@@ -95,8 +103,9 @@ def test_evaluate_clips_ground_truth_row_and_resume(tmp_path):
 def test_aggregates_tables_and_acknowledgement(tmp_path):
     clips = [make_synthetic_clip(60, seed=1), make_synthetic_clip(50, seed=2)]
     run, evs = _run(tmp_path, {"lag": LagTracker()}, clips)
-    doc = metrics_document(evs, protocol="synthetic", split="test", mode="batched", created="now",
-                           git_commit="abc")  # fmt: skip
+    doc = metrics_document(
+        evs, protocol="synthetic", split="test", mode="batched", created="now", git_commit="abc"
+    )
     mean = np.mean([e.metrics["MPJPE"] for e in evs["lag"]])
     assert doc["trackers"]["lag"]["MPJPE"] == pytest.approx(mean)
     assert doc["ground_truth"]["MPJPE"] == 0.0 and doc["ground_truth"]["Jitter"] > 0
@@ -110,7 +119,9 @@ def test_aggregates_tables_and_acknowledgement(tmp_path):
     rows = list(csv.DictReader(io.StringIO(per_clip_csv(evs))))
     assert len(rows) == 4 and {r["tracker"] for r in rows} == {"lag", GROUND_TRUTH}
     run.write_aggregates(doc, evs)
-    assert json.loads((run.root / "metrics.json").read_text())["trackers"]["lag"]["MPJPE"] == pytest.approx(mean)
+    assert json.loads((run.root / "metrics.json").read_text())["trackers"]["lag"]["MPJPE"] == pytest.approx(
+        mean
+    )
 
 
 def test_resume_refuses_a_different_evaluation(tmp_path):

@@ -21,16 +21,24 @@ def _amass_motion(T: int, seed: int) -> dict[str, np.ndarray]:
     poses = 0.15 * np.sin(2 * np.pi * rng.uniform(0.3, 1.0, 156) * t[:, None] + rng.uniform(0, 6, 156))
     poses[:, :3] = [np.pi / 2, 0.0, 0.0]
     trans = np.stack([0.4 * t, 0 * t, 0.9 + 0 * t], axis=-1)
-    return {"poses": poses, "trans": trans, "betas": np.zeros(16), "gender": np.array("male"),
-            "mocap_framerate": np.array(120.0)}  # fmt: skip
+    return {
+        "poses": poses,
+        "trans": trans,
+        "betas": np.zeros(16),
+        "gender": np.array("male"),
+        "mocap_framerate": np.array(120.0),
+    }
 
 
 @pytest.mark.parametrize("with_model", [True, False])
 def test_evaluate_amass_protocol1_split(tmp_path: Path, with_model: bool, monkeypatch) -> None:
     monkeypatch.setenv("JLM_ENV_CACHE", str(tmp_path / "cache"))
     root = tmp_path / "amass"
-    rels = {"CMU": ["CMU/01/01_01_poses.npz"], "BioMotionLab_NTroje": ["BioMotionLab_NTroje/s1/walk_poses.npz"],
-            "MPI_HDM05": ["MPI_HDM05/bk/run_poses.npz"]}  # fmt: skip
+    rels = {
+        "CMU": ["CMU/01/01_01_poses.npz"],
+        "BioMotionLab_NTroje": ["BioMotionLab_NTroje/s1/walk_poses.npz"],
+        "MPI_HDM05": ["MPI_HDM05/bk/run_poses.npz"],
+    }
     splits = tmp_path / "splits"
     for k, (subset, files) in enumerate(rels.items()):
         (splits / subset).mkdir(parents=True)
@@ -39,8 +47,23 @@ def test_evaluate_amass_protocol1_split(tmp_path: Path, with_model: bool, monkey
         for f in files:
             (root / f).parent.mkdir(parents=True, exist_ok=True)
             np.savez(root / f, **_amass_motion(90 + 10 * k, seed=k))
-    args = ["evaluate", "--tracker", "tpose", "--protocol", "amass-p1", "--data-dir", str(root), "--splits-dir",
-            str(splits), "--out", str(tmp_path / "run"), "--no-physics", "--videos", "0", "--quiet"]  # fmt: skip
+    args = [
+        "evaluate",
+        "--tracker",
+        "tpose",
+        "--protocol",
+        "amass-p1",
+        "--data-dir",
+        str(root),
+        "--splits-dir",
+        str(splits),
+        "--out",
+        str(tmp_path / "run"),
+        "--no-physics",
+        "--videos",
+        "0",
+        "--quiet",
+    ]
     if with_model:
         models = tmp_path / "models"
         for g, seed in (("male", 1), ("female", 2), ("neutral", 3)):

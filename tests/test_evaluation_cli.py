@@ -14,8 +14,23 @@ from jlm_env.evaluation.results import RunConfigMismatch
 
 def test_commands_registered():
     parser = build_parser()
-    args = parser.parse_args(["evaluate", "--tracker", "tpose", "--tracker", "jlm", "--weights", "jlm=a.pt",
-                              "--mode", "streaming", "--no-physics", "--clips", "01_05", "02_05"])
+    args = parser.parse_args(
+        [
+            "evaluate",
+            "--tracker",
+            "tpose",
+            "--tracker",
+            "jlm",
+            "--weights",
+            "jlm=a.pt",
+            "--mode",
+            "streaming",
+            "--no-physics",
+            "--clips",
+            "01_05",
+            "02_05",
+        ]
+    )
     assert args.tracker == ["tpose", "jlm"] and args.mode == "streaming" and args.no_physics
     assert args.func is ecli._cmd_evaluate and args.clips == ["01_05", "02_05"]
     assert parser.parse_args(["demo"]).func is ecli._cmd_demo
@@ -32,9 +47,12 @@ def test_weights_option():
 
 def test_missing_weights_fail_unless_skipped(tmp_path, capsys):
     with pytest.raises(FileNotFoundError):
-        ecli.build_trackers(["avatarposer"], {"avatarposer": str(tmp_path / "none.pt")}, "cpu", skip_missing=False)
-    trackers, skipped = ecli.build_trackers(["tpose", "avatarposer"], {"avatarposer": str(tmp_path / "none.pt")},
-                                            "cpu", skip_missing=True)
+        ecli.build_trackers(
+            ["avatarposer"], {"avatarposer": str(tmp_path / "none.pt")}, "cpu", skip_missing=False
+        )
+    trackers, skipped = ecli.build_trackers(
+        ["tpose", "avatarposer"], {"avatarposer": str(tmp_path / "none.pt")}, "cpu", skip_missing=True
+    )
     assert "warning: skipping tracker 'avatarposer'" in capsys.readouterr().err
     assert list(trackers) == ["tpose"] and "avatarposer" in skipped
 
@@ -49,7 +67,10 @@ def test_tracker_fingerprint_follows_the_weight_file(tmp_path):
     w = save_weights(tmp_path / "w.pt", build_model("avatarposer", num_layers=1), "avatarposer")
     first = make_tracker("avatarposer", weights=w).fingerprint
     save_weights(w, build_model("avatarposer", num_layers=1), "avatarposer", note="other weights")
-    assert first.startswith("avatarposer@sha256:") and make_tracker("avatarposer", weights=w).fingerprint != first
+    assert (
+        first.startswith("avatarposer@sha256:")
+        and make_tracker("avatarposer", weights=w).fingerprint != first
+    )
     assert make_tracker("tpose").fingerprint == "tpose"
 
 
@@ -60,8 +81,16 @@ def test_bf16_runs_learned_trackers_in_bf16_and_keeps_their_results_apart(shared
     assert trackers["avatarposer"].fingerprint.endswith("+bf16") and trackers["tpose"].fingerprint == "tpose"
     docs = {}
     for bf16 in (False, True):  # the same folder: the bf16 run must not reuse the fp32 clip results
-        req = ecli.EvaluationRequest(trackers=["avatarposer"], out=tmp_path / "run", clips=["09_10"], max_frames=60,
-                                     videos=0, physics=False, bf16=bf16, progress=False)  # fmt: skip
+        req = ecli.EvaluationRequest(
+            trackers=["avatarposer"],
+            out=tmp_path / "run",
+            clips=["09_10"],
+            max_frames=60,
+            videos=0,
+            physics=False,
+            bf16=bf16,
+            progress=False,
+        )
         docs[bf16] = ecli.run_evaluation(req).doc
     fp32, bf = docs[False]["trackers"]["avatarposer"]["MPJPE"], docs[True]["trackers"]["avatarposer"]["MPJPE"]
     assert docs[True]["precision"] == "bf16" and docs[False]["precision"] == "fp32"
@@ -77,8 +106,20 @@ def test_select_clips(synthetic_clip):
 
 def test_evaluate_command_end_to_end(shared_data, tmp_path, capsys):
     out = tmp_path / "run"
-    argv = ["evaluate", "--tracker", "tpose", "--clips", "01_05", "--max-frames", "90", "--videos", "1",
-            "--out", str(out), "--quiet"]
+    argv = [
+        "evaluate",
+        "--tracker",
+        "tpose",
+        "--clips",
+        "01_05",
+        "--max-frames",
+        "90",
+        "--videos",
+        "1",
+        "--out",
+        str(out),
+        "--quiet",
+    ]
     assert main(argv) == 0
     printed = capsys.readouterr().out
     assert "| tpose |" in printed and "| ground truth |" in printed and "report.html" in printed
@@ -103,8 +144,15 @@ def test_evaluate_command_end_to_end(shared_data, tmp_path, capsys):
 def test_streaming_and_batched_runs_agree_on_cmu(shared_data, tmp_path):
     docs = {}
     for mode in ("batched", "streaming"):
-        req = ecli.EvaluationRequest(trackers=["tpose"], out=tmp_path / mode, mode=mode, clips=["09_10"],
-                                     max_frames=60, videos=0, progress=False)
+        req = ecli.EvaluationRequest(
+            trackers=["tpose"],
+            out=tmp_path / mode,
+            mode=mode,
+            clips=["09_10"],
+            max_frames=60,
+            videos=0,
+            progress=False,
+        )
         docs[mode] = ecli.run_evaluation(req).doc
     b, s = docs["batched"]["trackers"]["tpose"], docs["streaming"]["trackers"]["tpose"]
     assert set(b) == set(s) and "Penetration" in b
@@ -114,8 +162,23 @@ def test_streaming_and_batched_runs_agree_on_cmu(shared_data, tmp_path):
 
 def test_render_command(shared_data, tmp_path, capsys):
     out = tmp_path / "r.mp4"
-    assert main(["render", "09_10", "--tracker", "tpose", "--max-frames", "40", "--out", str(out), "--gif",
-                 "--quiet"]) == 0
+    assert (
+        main(
+            [
+                "render",
+                "09_10",
+                "--tracker",
+                "tpose",
+                "--max-frames",
+                "40",
+                "--out",
+                str(out),
+                "--gif",
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     frames = imageio.mimread(out, format="FFMPEG")
     assert len(frames) == 13 and frames[0].shape == (320, 640, 3)  # 39 frames at 60 fps -> 20 fps
     assert out.with_suffix(".gif").stat().st_size > 0 and str(out) in capsys.readouterr().out

@@ -8,14 +8,14 @@ import re
 import imageio.v2 as imageio
 import numpy as np
 import pytest
-from conftest import make_synthetic_clip
-from test_evaluation_helpers import LagTracker
 
-from jlm_env.envs.render import GT_RGBA, BodyRenderer, error_colors
+from conftest import make_synthetic_clip
 from jlm_env import pipeline
+from jlm_env.envs.render import GT_RGBA, BodyRenderer, error_colors
 from jlm_env.evaluation import harness, plots, video
 from jlm_env.evaluation.report import ClipVideo, build_report, write_report
 from jlm_env.evaluation.results import ACKNOWLEDGEMENT, RunFolder, metrics_document
+from test_evaluation_helpers import LagTracker
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
@@ -25,7 +25,9 @@ def small_run(tmp_path_factory):
     root = tmp_path_factory.mktemp("run")
     clips = [make_synthetic_clip(90, seed=s) for s in (4, 5)]
     evs = harness.evaluate_clips(RunFolder(root), {"lag": LagTracker()}, clips, progress=False)
-    doc = metrics_document(evs, protocol="synthetic", split="test", mode="batched", created="now", git_commit="x")
+    doc = metrics_document(
+        evs, protocol="synthetic", split="test", mode="batched", created="now", git_commit="x"
+    )
     return root, clips, evs, doc
 
 
@@ -40,7 +42,9 @@ def test_plots_are_non_blank_pngs(small_run):
     images = [
         plots.per_joint_error_png({"lag": ev.per_joint_error, "other": np.ones(22)}),
         plots.error_over_time_png({"lag": ev.per_frame_error}, 60.0, "t"),
-        plots.contact_timeline_png(ev.contact_array("gt"), ev.contact_array("pred"), harness.CONTACT_LABELS, 60.0, "c"),
+        plots.contact_timeline_png(
+            ev.contact_array("gt"), ev.contact_array("pred"), harness.CONTACT_LABELS, 60.0, "c"
+        ),
         plots.metric_bars_png({"lag": ev.metrics}, ["MPJPE", "Jitter"], {"MPJPE": "cm"}),
     ]
     for png in images:
@@ -107,8 +111,18 @@ def test_comparison_video_files(tmp_path, small_run):
     motion, _ = harness.tracker_motion(LagTracker(), clip)
     gt = pipeline.target_frames(clip)
     mp4, gif = tmp_path / "v.mp4", tmp_path / "v.gif"
-    video.render_comparison(gt, motion, pipeline.floor_of(clip), clip.fps, mp4, gif,
-                            max_seconds=0.5, size=160, title=clip.clip_id, pred_name="lag")
+    video.render_comparison(
+        gt,
+        motion,
+        pipeline.floor_of(clip),
+        clip.fps,
+        mp4,
+        gif,
+        max_seconds=0.5,
+        size=160,
+        title=clip.clip_id,
+        pred_name="lag",
+    )
     frames = imageio.mimread(mp4, format="FFMPEG")
     assert len(frames) == 10 and frames[0].shape == (160, 320, 3)  # 0.5 s at 20 fps, two panels
     for f in frames:
@@ -158,7 +172,7 @@ def test_report_page(tmp_path, small_run):
     assert "Runtime" not in page  # no timings in this doc
     timed = dict(doc, frames=178, timings_s={"lag": {"inference": 2.0, "physics": 1.0}})
     assert "89.0" in build_report(timed, evs, vids)  # 178 frames / 2 s
-    assert 'id=\'clip-synthetic5\'' in page and f"{doc['trackers']['lag']['MPJPE']:.2f}" in page
+    assert "id='clip-synthetic5'" in page and f"{doc['trackers']['lag']['MPJPE']:.2f}" in page
     path = write_report(tmp_path, doc, evs, vids)
     assert path.read_text() == page
 
@@ -166,8 +180,11 @@ def test_report_page(tmp_path, small_run):
 def test_best_cell_is_the_value_closest_to_the_ground_truth() -> None:
     from jlm_env.evaluation.report import metrics_table
 
-    doc = {"trackers": {"a": {"MPJPE": 5.0, "Jitter": 2.0}, "b": {"MPJPE": 7.0, "Jitter": 11.0}},
-           "ground_truth": {"MPJPE": 0.0, "Jitter": 12.0}, "units": {}}  # fmt: skip
+    doc = {
+        "trackers": {"a": {"MPJPE": 5.0, "Jitter": 2.0}, "b": {"MPJPE": 7.0, "Jitter": 11.0}},
+        "ground_truth": {"MPJPE": 0.0, "Jitter": 12.0},
+        "units": {},
+    }
     table = metrics_table(doc)
     assert '<td class="best">5.00</td>' in table  # lowest error
     assert '<td class="best">11.00</td>' in table  # jitter closest to the capture's own, not the lowest

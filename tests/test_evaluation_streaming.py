@@ -6,25 +6,35 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from conftest import make_synthetic_clip
-from test_evaluation_helpers import LagTracker
 
+from conftest import make_synthetic_clip
 from jlm_env.evaluation import harness
 from jlm_env.evaluation.results import RunFolder
 from jlm_env.trackers import make_tracker
 from policies.registration import build_model, tracker_for_model
+from test_evaluation_helpers import LagTracker
 
 
 def _both_modes(tmp_path, tracker, clip):
     out = {}
     for mode in harness.MODES:
-        evs = harness.evaluate_clips(RunFolder(tmp_path / mode), {"t": tracker}, [clip], mode=mode, progress=False)
+        evs = harness.evaluate_clips(
+            RunFolder(tmp_path / mode), {"t": tracker}, [clip], mode=mode, progress=False
+        )
         out[mode] = evs["t"][0]
     return out["batched"], out["streaming"]
 
 
-@pytest.mark.parametrize("name", ["lag", "tpose", "avatarposer-untrained", "jlm-untrained",
-                                  pytest.param("agrol-mlp-untrained", marks=pytest.mark.slow)])
+@pytest.mark.parametrize(
+    "name",
+    [
+        "lag",
+        "tpose",
+        "avatarposer-untrained",
+        "jlm-untrained",
+        pytest.param("agrol-mlp-untrained", marks=pytest.mark.slow),
+    ],
+)
 def test_streaming_equals_batched(tmp_path, name):
     clip = make_synthetic_clip(48, seed=3)
     if name == "lag":

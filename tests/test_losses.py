@@ -8,9 +8,19 @@ import torch
 
 from policies.augment import AugmentConfig
 from policies.data import WindowBatches, WindowConfig
-from policies.losses import (JLMLossWeights, agrol_loss, avatarposer_loss, foot_contact_loss,
-                             head_aligned_positions, jlm_loss, make_targets, penetration_loss,
-                             random_token_mask, root_relative_positions, velocity_loss)  # fmt: skip
+from policies.losses import (
+    JLMLossWeights,
+    agrol_loss,
+    avatarposer_loss,
+    foot_contact_loss,
+    head_aligned_positions,
+    jlm_loss,
+    make_targets,
+    penetration_loss,
+    random_token_mask,
+    root_relative_positions,
+    velocity_loss,
+)
 from tests.conftest import make_synthetic_clip
 
 torch.set_num_threads(1)
@@ -62,8 +72,19 @@ def test_wrong_prediction_gives_positive_differentiable_loss(batch: dict[str, to
         assert pose.grad is not None and pose.grad.abs().sum() > 0
     assert float(terms["rotation"].detach()) > 0
     _, jt = jlm_loss(out, t, JLMLossWeights())
-    assert set(jt) == {"root", "local", "fk_positions", "hand", "velocity1", "velocity3", "velocity5",
-                       "contact", "penetration", "foot_height", "stage1_positions"}  # released: final pose only
+    assert set(jt) == {
+        "root",
+        "local",
+        "fk_positions",
+        "hand",
+        "velocity1",
+        "velocity3",
+        "velocity5",
+        "contact",
+        "penetration",
+        "foot_height",
+        "stage1_positions",
+    }  # released: final pose only
     _, jt1 = jlm_loss(out, t, JLMLossWeights(stage1_pose_terms=True))
     assert set(jt1) == set(jt) | {"stage1_" + k for k in jt if k != "stage1_positions"}
 

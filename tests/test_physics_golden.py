@@ -5,8 +5,8 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 import pytest
-from conftest import make_synthetic_clip
 
+from conftest import make_synthetic_clip
 from jlm_env.metrics.kinematic import jitter, kinematic_metrics, mpjve
 from jlm_env.metrics.physical import physical_metrics
 from jlm_env.physics.replay import Replayer
@@ -35,8 +35,9 @@ def standing_clip(rep: Replayer, num_frames: int = 120) -> tuple[np.ndarray, np.
 
 def test_ground_truth_against_itself_is_error_free(replayer: Replayer) -> None:
     clip = make_synthetic_clip(90, seed=2)
-    kin = kinematic_metrics(clip.joint_positions, clip.joint_positions, clip.local_rotations,
-                            clip.local_rotations, floor=0.0)  # fmt: skip
+    kin = kinematic_metrics(
+        clip.joint_positions, clip.joint_positions, clip.local_rotations, clip.local_rotations, floor=0.0
+    )
     for key in (
         "MPJRE",
         "MPJPE",

@@ -14,7 +14,7 @@ from jlm_env.metrics.physical import (
     foot_skate,
     penetration,
     physical_metrics,
-    residual_summary,  # fmt: skip
+    residual_summary,
     skate_ratio,
 )
 
@@ -84,8 +84,15 @@ def test_physical_metrics_keys_and_frame_check() -> None:
     m = physical_metrics(a, a)
     assert set(m) == set(UNITS)
     assert m["ContactF1"] == 1.0 and m["Residual"] == 0.0 and m["SkateRatio"] == 0.0
-    b = Arrays(60.0, 700.0, np.zeros(T - 1), np.zeros((T - 1, 2)), np.zeros((T - 1, 4)),
-               np.zeros((T - 1, 4, 2)), None)  # fmt: skip
+    b = Arrays(
+        60.0,
+        700.0,
+        np.zeros(T - 1),
+        np.zeros((T - 1, 2)),
+        np.zeros((T - 1, 4)),
+        np.zeros((T - 1, 4, 2)),
+        None,
+    )
     with pytest.raises(ValueError, match="frames"):
         physical_metrics(b, a)
     assert np.isnan(physical_metrics(b, b)["Residual"])

@@ -1,12 +1,13 @@
-"""The generated MuJoCo SMPL humanoid: committed file == generator output, structure, mass, per-clip skeletons."""
+"""The generated MuJoCo SMPL humanoid: committed file == generator output, structure, mass, per-clip
+skeletons."""
 
 from __future__ import annotations
 
 import mujoco
 import numpy as np
 import pytest
-from conftest import make_synthetic_clip
 
+from conftest import make_synthetic_clip
 from jlm_env.metrics.physical import FOOT_OF_GEOM as METRIC_FOOT_OF_GEOM
 from jlm_env.physics import mjcf
 from jlm_env.physics.replay import FOOT_OF_GEOM, Replayer, default_model_path
@@ -58,8 +59,9 @@ def test_qpos_places_bodies_at_fk_joint_positions(replayer: Replayer) -> None:
         np.testing.assert_allclose(
             d.xpos[replayer.body_ids] + [0, 0, floor], clip.joint_positions[t], atol=1e-9
         )
-        np.testing.assert_allclose(d.xmat[replayer.body_ids].reshape(22, 3, 3), clip.global_rotations[t],
-                                   atol=1e-9)  # fmt: skip
+        np.testing.assert_allclose(
+            d.xmat[replayer.body_ids].reshape(22, 3, 3), clip.global_rotations[t], atol=1e-9
+        )
     trans, rot = replayer.pose_from_qpos(qpos, floor)
     np.testing.assert_allclose(trans, clip.root_translation, atol=1e-12)
     np.testing.assert_allclose(rot, clip.local_rotations, atol=1e-9)

@@ -6,8 +6,8 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 import pytest
-from conftest import make_synthetic_clip
 
+from conftest import make_synthetic_clip
 from jlm_env.physics.replay import FOOT_GEOMS, Replayer
 from jlm_env.physics.residual import ResidualSolver, quat_velocity
 

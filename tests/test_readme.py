@@ -43,8 +43,17 @@ def test_readme_example_trainable_tracker_trains_and_loads(tmp_path: Path, monke
     exec(compile(example, "README.md", "exec"), module.__dict__)
     torch.set_num_threads(1)
     clips = [make_synthetic_clip(40, seed=s) for s in range(2)]
-    cfg = TrainConfig(tracker="my_poser:REGISTRATION", config="narrow", steps=2, batch_size=2, val_every=0,
-                      val_clips=1, val_frames=10, out=str(tmp_path / "run"), threads=1)  # fmt: skip
+    cfg = TrainConfig(
+        tracker="my_poser:REGISTRATION",
+        config="narrow",
+        steps=2,
+        batch_size=2,
+        val_every=0,
+        val_clips=1,
+        val_frames=10,
+        out=str(tmp_path / "run"),
+        threads=1,
+    )
     assert train(cfg, clips, clips[:1], progress=False)["steps"] == 2
     tracker = make_tracker("my_poser:REGISTRATION:narrow", weights=tmp_path / "run" / "best.pt")
     assert tracker.predict(np.zeros((5, 54), np.float32)).shape == (5, 132)

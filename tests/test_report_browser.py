@@ -9,43 +9,67 @@ from pathlib import Path
 
 import imageio.v2 as imageio
 import pytest
-from conftest import make_synthetic_clip
-from test_evaluation_helpers import LagTracker
 
+from conftest import make_synthetic_clip
 from jlm_env import pipeline
 from jlm_env.evaluation import harness, video
 from jlm_env.evaluation.report import ClipVideo, build_report
 from jlm_env.evaluation.results import ACKNOWLEDGEMENT, RunFolder, metrics_document
+from test_evaluation_helpers import LagTracker
 
 CHROMIUM = "/usr/bin/chromium"
 # Written into the DOM after load: the decoded width of every <img> (0 = broken image).
-PROBE = ("<script>window.addEventListener('load', () => { document.body.setAttribute('data-img-widths', "
-         "Array.from(document.images).map(i => i.naturalWidth).join(',')); });</script>")
+PROBE = (
+    "<script>window.addEventListener('load', () => { document.body.setAttribute('data-img-widths', "
+    "Array.from(document.images).map(i => i.naturalWidth).join(',')); });</script>"
+)
 
 
 def _chromium() -> str:
     path = shutil.which("chromium") or (CHROMIUM if Path(CHROMIUM).exists() else None)
     if path is None:
-        pytest.fail("headless Chromium is not installed (looked for `chromium` on PATH and /usr/bin/chromium); "
-                    "`make test` installs it (apt-get install chromium)")
+        pytest.fail(
+            "headless Chromium is not installed (looked for `chromium` on PATH and /usr/bin/chromium); "
+            "`make test` installs it (apt-get install chromium)"
+        )
     return path
 
 
 def _run(chromium: str, profile: Path, *args: str) -> subprocess.CompletedProcess:
-    cmd = [chromium, "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-           "--disable-component-update", "--disable-sync", "--no-first-run", f"--user-data-dir={profile}",
-           "--window-size=1280,2000", *args]
+    cmd = [
+        chromium,
+        "--headless",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--disable-sync",
+        "--no-first-run",
+        f"--user-data-dir={profile}",
+        "--window-size=1280,2000",
+        *args,
+    ]
     return subprocess.run(cmd, capture_output=True, text=True, timeout=120)
 
 
 def _report(root: Path) -> Path:
     clips = [make_synthetic_clip(90, seed=s) for s in (6, 7)]
     evs = harness.evaluate_clips(RunFolder(root), {"lag": LagTracker()}, clips, progress=False)
-    doc = metrics_document(evs, protocol="synthetic", split="test", mode="batched", created="now", git_commit="x")
+    doc = metrics_document(
+        evs, protocol="synthetic", split="test", mode="batched", created="now", git_commit="x"
+    )
     clip = clips[0]
     motion, _ = harness.tracker_motion(LagTracker(), clip)
-    video.render_comparison(pipeline.target_frames(clip), motion, pipeline.floor_of(clip), clip.fps,
-                            root / "videos/a.mp4", root / "videos/a.gif", max_seconds=0.5, size=160)
+    video.render_comparison(
+        pipeline.target_frames(clip),
+        motion,
+        pipeline.floor_of(clip),
+        clip.fps,
+        root / "videos/a.mp4",
+        root / "videos/a.gif",
+        max_seconds=0.5,
+        size=160,
+    )
     vids = [ClipVideo(clip.clip_id, "lag", "videos/a.mp4", "videos/a.gif", evs["lag"][0].metrics["MPJPE"])]
     page = build_report(doc, evs, vids).replace("</body>", PROBE + "</body>")
     path = root / "report.html"

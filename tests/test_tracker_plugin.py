@@ -38,21 +38,38 @@ class TinyPoser(nn.Module):
     def __init__(self, config: TinyConfig) -> None:
         super().__init__()
         self.config = config
-        self.net = nn.Sequential(nn.Linear(SIGNAL_DIM, config.hidden), nn.ReLU(), nn.Linear(config.hidden, 132))
+        self.net = nn.Sequential(
+            nn.Linear(SIGNAL_DIM, config.hidden), nn.ReLU(), nn.Linear(config.hidden, 132)
+        )
 
     def forward(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
         return {"pose": self.net(x[:, -1])}
 
 
-TINY = LearnedTracker(name="tiny", summary="a test tracker", model=TinyPoser, loss=avatarposer_loss,
-                      config_presets={"narrow": TinyConfig(hidden=8), "wide": TinyConfig(hidden=32)})
+TINY = LearnedTracker(
+    name="tiny",
+    summary="a test tracker",
+    model=TinyPoser,
+    loss=avatarposer_loss,
+    config_presets={"narrow": TinyConfig(hidden=8), "wide": TinyConfig(hidden=32)},
+)
 SPEC = f"{__name__}:TINY"
 
 
 def test_a_tracker_in_one_file_trains_saves_loads_and_evaluates(tmp_path: Path) -> None:
     clips = [make_synthetic_clip(60, seed=s) for s in range(2)]
-    cfg = TrainConfig(tracker=SPEC, config="wide", steps=4, batch_size=2, out=str(tmp_path / "run"), val_every=0,
-                      val_clips=1, val_frames=20, log_every=1, threads=1)  # fmt: skip
+    cfg = TrainConfig(
+        tracker=SPEC,
+        config="wide",
+        steps=4,
+        batch_size=2,
+        out=str(tmp_path / "run"),
+        val_every=0,
+        val_clips=1,
+        val_frames=20,
+        log_every=1,
+        threads=1,
+    )
     summary = train(cfg, clips, clips[:1], progress=False)
     assert summary["tracker"] == f"{SPEC}:wide" and summary["steps"] == 4
     weights = tmp_path / "run" / "best.pt"

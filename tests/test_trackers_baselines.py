@@ -31,7 +31,8 @@ def signals(num_frames: int, seed: int = 0) -> np.ndarray:
 def test_tpose_faces_the_head_heading() -> None:
     yaw = np.deg2rad(np.array([0.0, 30.0, -100.0, 170.0]))
     pitch = np.array([0.0, 40.0, -60.0, 10.0])  # looking up/down must not change the heading
-    heads = np.stack([rot_z(np.rad2deg(y)) @ Y_UP_TO_Z_UP @ rot_x(p) for y, p in zip(yaw, pitch)])
+    pairs = zip(yaw, pitch, strict=True)
+    heads = np.stack([rot_z(np.rad2deg(y)) @ Y_UP_TO_Z_UP @ rot_x(p) for y, p in pairs])
     s = np.zeros((4, 54), dtype=np.float32)
     s[:, 0:6] = matrix_to_rot6d(heads)
     poses = TPoseTracker().predict(s)
@@ -66,7 +67,9 @@ def test_avatarposer_as_released() -> None:
     prefixes = {k.split(".")[0] for k in model.state_dict()}
     assert prefixes == {"linear_embedding", "transformer_encoder", "stabilizer", "joint_rotation_decoder"}
     assert "transformer_encoder.layers.2.linear1.weight" in model.state_dict()
-    assert "stabilizer.2.weight" in model.state_dict() and "joint_rotation_decoder.2.bias" in model.state_dict()
+    assert (
+        "stabilizer.2.weight" in model.state_dict() and "joint_rotation_decoder.2.bias" in model.state_dict()
+    )
     assert model.transformer_encoder.layers[0].linear1.out_features == 2048
     x = torch.from_numpy(np.stack([signals(12, 1), signals(12, 2)]))
     out = model(x)
@@ -108,7 +111,12 @@ def test_agrol_mlp_as_released() -> None:
     n = sum(p.numel() for p in model.parameters())
     assert 3.6e6 < n < 3.8e6, n
     sd = model.state_dict()
-    assert {"input_fc.weight", "output_fc.bias", "motion_mlp.mlps.11.fc0.weight", "motion_mlp.mlps.0.norm1.bias"} <= set(sd)
+    assert {
+        "input_fc.weight",
+        "output_fc.bias",
+        "motion_mlp.mlps.11.fc0.weight",
+        "motion_mlp.mlps.0.norm1.bias",
+    } <= set(sd)
     assert sd["motion_mlp.mlps.0.fc0.weight"].shape == (196, 196, 1)
     with pytest.raises(ValueError, match="196"):
         model(torch.zeros(1, 41, 54))

@@ -13,10 +13,11 @@ import torch
 from jlm_env.rotations import Y_UP_TO_Z_UP, axis_angle_to_matrix
 from jlm_env.signals import expand_to_full, sparse_signal
 from jlm_env.skeleton import HEAD, TRACKED
+from jlm_env.trackers import make_tracker
 from policies import geometry
 from policies.base import ModelTracker
-from policies.jlm import REGISTRATION as JLM, AvatarJLM, JLMTracker, expand_signal, released_fk_rotation
-from jlm_env.trackers import make_tracker
+from policies.jlm import REGISTRATION as JLM
+from policies.jlm import AvatarJLM, JLMTracker, expand_signal, released_fk_rotation
 from tests.conftest import make_synthetic_clip
 
 torch.set_num_threads(1)
@@ -60,13 +61,21 @@ def tgm_quaternion(R: torch.Tensor, eps: float = 1e-6) -> torch.Tensor:
     d0_d1 = (rt[:, 0, 0] > rt[:, 1, 1]).float()
     d0_nd1 = (rt[:, 0, 0] < -rt[:, 1, 1]).float()
     t0 = 1 + rt[:, 0, 0] - rt[:, 1, 1] - rt[:, 2, 2]
-    q0 = torch.stack([rt[:, 1, 2] - rt[:, 2, 1], t0, rt[:, 0, 1] + rt[:, 1, 0], rt[:, 2, 0] + rt[:, 0, 2]], -1)
+    q0 = torch.stack(
+        [rt[:, 1, 2] - rt[:, 2, 1], t0, rt[:, 0, 1] + rt[:, 1, 0], rt[:, 2, 0] + rt[:, 0, 2]], -1
+    )
     t1 = 1 - rt[:, 0, 0] + rt[:, 1, 1] - rt[:, 2, 2]
-    q1 = torch.stack([rt[:, 2, 0] - rt[:, 0, 2], rt[:, 0, 1] + rt[:, 1, 0], t1, rt[:, 1, 2] + rt[:, 2, 1]], -1)
+    q1 = torch.stack(
+        [rt[:, 2, 0] - rt[:, 0, 2], rt[:, 0, 1] + rt[:, 1, 0], t1, rt[:, 1, 2] + rt[:, 2, 1]], -1
+    )
     t2 = 1 - rt[:, 0, 0] - rt[:, 1, 1] + rt[:, 2, 2]
-    q2 = torch.stack([rt[:, 0, 1] - rt[:, 1, 0], rt[:, 2, 0] + rt[:, 0, 2], rt[:, 1, 2] + rt[:, 2, 1], t2], -1)
+    q2 = torch.stack(
+        [rt[:, 0, 1] - rt[:, 1, 0], rt[:, 2, 0] + rt[:, 0, 2], rt[:, 1, 2] + rt[:, 2, 1], t2], -1
+    )
     t3 = 1 + rt[:, 0, 0] + rt[:, 1, 1] + rt[:, 2, 2]
-    q3 = torch.stack([t3, rt[:, 1, 2] - rt[:, 2, 1], rt[:, 2, 0] - rt[:, 0, 2], rt[:, 0, 1] - rt[:, 1, 0]], -1)
+    q3 = torch.stack(
+        [t3, rt[:, 1, 2] - rt[:, 2, 1], rt[:, 2, 0] - rt[:, 0, 2], rt[:, 0, 1] - rt[:, 1, 0]], -1
+    )
     c0, c1 = (d2 * d0_d1)[:, None], (d2 * (1 - d0_d1))[:, None]
     c2, c3 = ((1 - d2) * d0_nd1)[:, None], ((1 - d2) * (1 - d0_nd1))[:, None]
     q = q0 * c0 + q1 * c1 + q2 * c2 + q3 * c3
@@ -106,8 +115,14 @@ def released_forward(model: AvatarJLM, x: torch.Tensor) -> tuple[torch.Tensor, t
     rot = torch.cat([glob[..., :, 0], glob[..., :, 1]], -1).reshape(B, T, 22, 6)
     rel[:, :, list(TRACKED)] = rel_gt
     rot[:, :, list(TRACKED)] = gt_rot
-    tokens = torch.cat([model.position_embedding(rel), model.rotation_embedding(rot),
-                        model.input_token_embedding(static)[:, :, None]], dim=2)  # fmt: skip
+    tokens = torch.cat(
+        [
+            model.position_embedding(rel),
+            model.rotation_embedding(rot),
+            model.input_token_embedding(static)[:, :, None],
+        ],
+        dim=2,
+    )
     net = model.motion_net
     feat = tokens + net.joint_position_embed + net.temp_embed[:, :T]
     input_token = feat[:, :, -1].clone()

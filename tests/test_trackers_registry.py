@@ -134,11 +134,16 @@ class _Plugin(Tracker):
 
 def test_entry_point_spec(monkeypatch: pytest.MonkeyPatch) -> None:
     group = catalogue.ENTRY_POINT_GROUP
-    eps = [metadata.EntryPoint(name="my-plugin", value=f"{__name__}:_Plugin", group=group),
-           metadata.EntryPoint(name="broken", value="no_such_pkg:X", group=group)]
+    eps = [
+        metadata.EntryPoint(name="my-plugin", value=f"{__name__}:_Plugin", group=group),
+        metadata.EntryPoint(name="broken", value="no_such_pkg:X", group=group),
+    ]
     real = metadata.entry_points
-    monkeypatch.setattr(catalogue.metadata, "entry_points", lambda group=None: eps if group == catalogue.ENTRY_POINT_GROUP
-                        else real(group=group))  # fmt: skip
+    monkeypatch.setattr(
+        catalogue.metadata,
+        "entry_points",
+        lambda group=None: eps if group == catalogue.ENTRY_POINT_GROUP else real(group=group),
+    )
     assert "my-plugin" in available_trackers()
     tracker = make_tracker("my-plugin", weights="w.pt", device="cpu", scale=2.0)
     assert isinstance(tracker, _Plugin) and tracker.weights == "w.pt" and tracker.scale == 2.0

@@ -27,8 +27,19 @@ def _clips() -> list:
 
 
 def _cfg(out: Path, **kw) -> TrainConfig:
-    base = dict(tracker="avatarposer", steps=6, batch_size=3, out=str(out), val_every=0, val_clips=1,
-                val_frames=45, log_every=1, checkpoint_every=100, window=8, threads=1)  # fmt: skip
+    base = dict(
+        tracker="avatarposer",
+        steps=6,
+        batch_size=3,
+        out=str(out),
+        val_every=0,
+        val_clips=1,
+        val_frames=45,
+        log_every=1,
+        checkpoint_every=100,
+        window=8,
+        threads=1,
+    )
     base.update(kw)
     return TrainConfig(**base)
 
@@ -94,9 +105,15 @@ def test_model_options_reach_the_weight_file_and_bad_ones_are_named(tmp_path: Pa
     tracker = make_tracker("jlm", weights=tmp_path / "j" / "last.pt")
     assert tracker.model.motion_net.joint_position_embed.shape[-1] == 16
     assert parse_model_options("rest_pose_init=false,fill=0.5", AvatarJLMConfig) == {
-        "rest_pose_init": False, "fill": 0.5}  # fmt: skip
-    for bad, match in [("token_dim", "FIELD=VALUE"), ("widths=3", "FIELD=VALUE"),
-                       ("token_dim=wide", "takes a int"), ("rest_pose_init=maybe", "takes a bool")]:
+        "rest_pose_init": False,
+        "fill": 0.5,
+    }
+    for bad, match in [
+        ("token_dim", "FIELD=VALUE"),
+        ("widths=3", "FIELD=VALUE"),
+        ("token_dim=wide", "takes a int"),
+        ("rest_pose_init=maybe", "takes a bool"),
+    ]:
         with pytest.raises(ValueError, match=match):
             parse_model_options(bad, AvatarJLMConfig)
     args = build_parser().parse_args(["train", "--tracker", "avatarposer", "--model-options", "token_dim=3"])
@@ -117,8 +134,13 @@ def _free_port() -> int:
 
 
 def _ddp_worker(rank: int, world: int, port: int, out: str, results: dict) -> None:
-    os.environ.update(MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port), RANK=str(rank), WORLD_SIZE=str(world),
-                      LOCAL_RANK=str(rank))  # fmt: skip
+    os.environ.update(
+        MASTER_ADDR="127.0.0.1",
+        MASTER_PORT=str(port),
+        RANK=str(rank),
+        WORLD_SIZE=str(world),
+        LOCAL_RANK=str(rank),
+    )
     torch.set_num_threads(1)
     clips = _clips()
     summary = train(_cfg(Path(out), steps=3, device="cpu"), clips, clips[:1], progress=False)
@@ -140,9 +162,31 @@ def test_ddp_two_cpu_ranks_end_with_the_same_weights(tmp_path: Path) -> None:
 
 
 def test_cli_parses_train_options_and_rejects_bad_ones(capsys: pytest.CaptureFixture) -> None:
-    args = build_parser().parse_args(["train", "--tracker", "jlm", "--config", "small", "--steps", "7",
-                                      "--batch-size", "5", "--bf16", "--resume", "--val-every", "3",
-                                      "--workers", "1", "--out", "runs/x", "--seed", "4", "--lr", "2e-4"])  # fmt: skip
+    args = build_parser().parse_args(
+        [
+            "train",
+            "--tracker",
+            "jlm",
+            "--config",
+            "small",
+            "--steps",
+            "7",
+            "--batch-size",
+            "5",
+            "--bf16",
+            "--resume",
+            "--val-every",
+            "3",
+            "--workers",
+            "1",
+            "--out",
+            "runs/x",
+            "--seed",
+            "4",
+            "--lr",
+            "2e-4",
+        ]
+    )
     assert (args.tracker, args.steps, args.batch_size, args.bf16, args.resume) == ("jlm", 7, 5, True, True)
     assert (args.val_every, args.workers, args.seed, args.lr) == (3, 1, 4, 2e-4)
     args.steps = 0
@@ -152,8 +196,20 @@ def test_cli_parses_train_options_and_rejects_bad_ones(capsys: pytest.CaptureFix
 
 def test_jlm_trains_with_masked_tokens_and_bf16(tmp_path: Path) -> None:
     clips = _clips()
-    summary = train(_cfg(tmp_path / "j", tracker="jlm", config="small", steps=2, masked_training=True,
-                         bf16=True, val_frames=12), clips, clips[:1], progress=False)  # fmt: skip
+    summary = train(
+        _cfg(
+            tmp_path / "j",
+            tracker="jlm",
+            config="small",
+            steps=2,
+            masked_training=True,
+            bf16=True,
+            val_frames=12,
+        ),
+        clips,
+        clips[:1],
+        progress=False,
+    )
     with open(tmp_path / "j" / "train.csv", newline="") as f:
         rows = list(csv.DictReader(f))
     assert len(rows) == 2 and all(np.isfinite(float(r["loss"])) for r in rows)

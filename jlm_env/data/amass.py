@@ -51,7 +51,7 @@ class BodyModel:
     parents: np.ndarray  # (J,)
 
     @classmethod
-    def load(cls, path: str | Path) -> "BodyModel":
+    def load(cls, path: str | Path) -> BodyModel:
         path = Path(path)
         z = _load_npz(path, "body model")
         missing = [k for k in BODY_MODEL_KEYS if k not in z]

@@ -12,10 +12,11 @@ from __future__ import annotations
 import fcntl
 import json
 import warnings
+from collections.abc import Iterable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any
 
 import numpy as np
 from tqdm import tqdm
@@ -67,7 +68,7 @@ class DatasetIndex:
     clips: dict[str, dict[str, Any]]
 
     @classmethod
-    def load(cls, root: str | Path) -> "DatasetIndex":
+    def load(cls, root: str | Path) -> DatasetIndex:
         root = Path(root)
         path = root / INDEX_NAME
         if not path.is_file():

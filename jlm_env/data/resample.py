@@ -1,5 +1,6 @@
 """Frame-rate conversion of clips: slerp for rotations and linear for translation (default), or the
-reference implementations' stride rule (keep every round(fps/target)-th frame; docs/conventions.md section 1)."""
+reference implementations' stride rule (keep every round(fps/target)-th frame; docs/conventions.md
+section 1)."""
 
 from __future__ import annotations
 

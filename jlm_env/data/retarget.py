@@ -96,7 +96,7 @@ class SourceMotion:
             self.local_rotations[frames], self.root_translation[frames], off, self.parents
         )
 
-    def drop_frames(self, keep: np.ndarray | slice) -> "SourceMotion":
+    def drop_frames(self, keep: np.ndarray | slice) -> SourceMotion:
         """The motion restricted to frames ``keep`` (a slice or an index/bool array)."""
         return SourceMotion(
             names=self.names,
@@ -167,7 +167,7 @@ class JointMap:
             raise MotionImportError(f"joint map {self.name!r}: the key 'Pelvis' (the root) is required")
 
     @classmethod
-    def from_json(cls, path: str | Path) -> "JointMap":
+    def from_json(cls, path: str | Path) -> JointMap:
         """Read ``{"smpl_joint": "source_joint", ...}`` (optionally ``"scale": metres_per_unit``)."""
         path = Path(path)
         try:
@@ -189,7 +189,7 @@ class JointMap:
         except MotionImportError as err:
             raise MotionImportError(f"{path}: {err}") from None
 
-    def source_index(self, src: "SourceMotion") -> dict[int, int]:
+    def source_index(self, src: SourceMotion) -> dict[int, int]:
         """SMPL joint index (0..23) -> source joint index; unknown source names raise naming the key."""
         out = {}
         for smpl_name, src_name in self.mapping.items():

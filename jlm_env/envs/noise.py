@@ -46,8 +46,10 @@ class TrackerNoise:
             raise ValueError(f"TrackerNoise.dropout_mean_frames must be >= 1, got {self.dropout_mean_frames}")
         object.__setattr__(self, "dropout_trackers", tuple(int(t) for t in self.dropout_trackers))
         if any(t not in (0, 1, 2) for t in self.dropout_trackers):
-            raise ValueError(f"TrackerNoise.dropout_trackers are indices in 0..2 {TRACKER_NAMES}, "
-                             f"got {self.dropout_trackers}")  # fmt: skip
+            raise ValueError(
+                f"TrackerNoise.dropout_trackers are indices in 0..2 {TRACKER_NAMES}, "
+                f"got {self.dropout_trackers}"
+            )
 
     @property
     def enabled(self) -> bool:
@@ -63,8 +65,10 @@ class TrackerNoise:
         if isinstance(value, dict):
             unknown = set(value) - set(cls.__dataclass_fields__)
             if unknown:
-                raise ValueError(f"unknown tracker noise fields {sorted(unknown)}; "
-                                 f"expected some of {sorted(cls.__dataclass_fields__)}")  # fmt: skip
+                raise ValueError(
+                    f"unknown tracker noise fields {sorted(unknown)}; "
+                    f"expected some of {sorted(cls.__dataclass_fields__)}"
+                )
             return cls(**value)
         raise TypeError(f"noise must be a TrackerNoise, a dict or None, got {type(value).__name__}")
 
@@ -78,14 +82,17 @@ def dropout_mask(num_frames: int, noise: TrackerNoise, rng: np.random.Generator)
     for k in noise.dropout_trackers:
         starts = np.flatnonzero(rng.random(num_frames - 1) < noise.dropout_rate) + 1
         lengths = rng.geometric(end_prob, size=starts.size)
-        for s, n in zip(starts, lengths):
+        for s, n in zip(starts, lengths, strict=True):
             valid[s : s + n, k] = False
     return valid
 
 
 def apply_tracker_noise(
-    rotations: np.ndarray, positions: np.ndarray, noise: TrackerNoise, rng: np.random.Generator,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+    rotations: np.ndarray,
+    positions: np.ndarray,
+    noise: TrackerNoise,
+    rng: np.random.Generator,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Noisy copies of (T, 3, 3, 3) tracker rotations and (T, 3, 3) positions, and the (T, 3) validity.
 
     Noise is drawn for every frame (so the draws do not depend on the dropout pattern), then dropped

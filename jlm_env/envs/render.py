@@ -48,7 +48,8 @@ def _check_gl_backend() -> None:
     raise RuntimeError(
         f"offscreen rendering needs MUJOCO_GL=egl (or osmesa) on a machine without a display, but mujoco was "
         f"imported with MUJOCO_GL={chosen!r} (GLFW){f' before MUJOCO_GL={now!r} was set' if now else ''}. "
-        "Set MUJOCO_GL=egl in the environment, or before anything imports mujoco.")
+        "Set MUJOCO_GL=egl in the environment, or before anything imports mujoco."
+    )
 
 
 def error_colors(errors: np.ndarray) -> np.ndarray:
@@ -62,8 +63,16 @@ class BodyRenderer:
     """Draws one frame: ground-truth ghost and (optionally) the coloured prediction. Owns its own
     replayer (model copy), so rendering never disturbs the env's physics checks."""
 
-    def __init__(self, width: int, height: int, human: bool = False, quality: str = "fast",
-                 distance: float = 3.2, azimuth: float = 150.0, elevation: float = -15.0) -> None:  # fmt: skip
+    def __init__(
+        self,
+        width: int,
+        height: int,
+        human: bool = False,
+        quality: str = "fast",
+        distance: float = 3.2,
+        azimuth: float = 150.0,
+        elevation: float = -15.0,
+    ) -> None:
         """``quality="fast"`` turns off shadows, multisampling and floor reflections (software OpenGL draws
         about 10x faster: ~34 vs ~3 frames/s at 640x480 here); ``"full"`` keeps the model's settings."""
         from jlm_env.physics.replay import Replayer
@@ -99,8 +108,10 @@ class BodyRenderer:
         self._viewer: Any = None
         if human:
             if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
-                raise RuntimeError("render_mode='human' needs a display (none found: $DISPLAY is unset); "
-                                   "use render_mode='rgb_array' with MUJOCO_GL=egl or osmesa instead")  # fmt: skip
+                raise RuntimeError(
+                    "render_mode='human' needs a display (none found: $DISPLAY is unset); "
+                    "use render_mode='rgb_array' with MUJOCO_GL=egl or osmesa instead"
+                )
             from mujoco import viewer as mj_viewer
 
             self._viewer = mj_viewer.launch_passive(m, self._pred)
@@ -109,8 +120,10 @@ class BodyRenderer:
             try:
                 self._renderer = mujoco.Renderer(m, self.height, self.width)
             except Exception as err:  # GL backends fail in many ways; say what to do
-                raise RuntimeError(f"offscreen rendering failed ({err}); on a machine without a display set "
-                                   "MUJOCO_GL=egl (or osmesa, after apt-get install libosmesa6)") from err  # fmt: skip
+                raise RuntimeError(
+                    f"offscreen rendering failed ({err}); on a machine without a display set "
+                    "MUJOCO_GL=egl (or osmesa, after apt-get install libosmesa6)"
+                ) from err
 
     def _pose(self, data: mujoco.MjData, trans: np.ndarray, local: np.ndarray, floor: float) -> None:
         data.qpos[:] = self._replayer.qpos_from_pose(np.asarray(trans)[None], np.asarray(local)[None], floor)[
@@ -128,9 +141,14 @@ class BodyRenderer:
             lookat = follow.xpos[int(mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, "Pelvis"))]
         self.camera.lookat[:] = lookat
 
-    def draw(self, offsets: np.ndarray, floor: float, gt: tuple[np.ndarray, np.ndarray],
-             pred: tuple[np.ndarray, np.ndarray, np.ndarray] | None,
-             lookat: np.ndarray | None = None) -> np.ndarray | None:  # fmt: skip
+    def draw(
+        self,
+        offsets: np.ndarray,
+        floor: float,
+        gt: tuple[np.ndarray, np.ndarray],
+        pred: tuple[np.ndarray, np.ndarray, np.ndarray] | None,
+        lookat: np.ndarray | None = None,
+    ) -> np.ndarray | None:
         """Render the ghost ``gt`` = (root translation, local rotations) and ``pred`` = (translation,
         rotations, per-joint errors (22,) m) or None; returns (H, W, 3) uint8 (None in human mode).
         The camera looks at ``lookat`` (model frame: the floor at z = 0), by default the drawn pelvis."""
@@ -160,9 +178,14 @@ class BodyRenderer:
         m.geom_rgba[:] = self._rest_rgba
         return r.render()
 
-    def draw_ground_truth(self, offsets: np.ndarray, floor: float, gt: tuple[np.ndarray, np.ndarray],
-                          lookat: np.ndarray | None = None,
-                          rgba: np.ndarray = GT_RGBA) -> np.ndarray:  # fmt: skip
+    def draw_ground_truth(
+        self,
+        offsets: np.ndarray,
+        floor: float,
+        gt: tuple[np.ndarray, np.ndarray],
+        lookat: np.ndarray | None = None,
+        rgba: np.ndarray = GT_RGBA,
+    ) -> np.ndarray:
         """Render ``gt`` = (root translation, local rotations) alone as an opaque body coloured ``rgba``
         (offscreen only); returns (H, W, 3) uint8."""
         if self._renderer is None:

@@ -102,13 +102,23 @@ class EpisodeRecord:
     def _clip(self, trans: np.ndarray, local: np.ndarray, tag: str) -> MotionClip:
         if self.num_frames == 0:
             raise ValueError("the episode has no predicted frames yet")
-        return MotionClip(self.fps, trans, local, self.offsets, floor_height=self.floor_height,
-                          clip_id=f"{self.clip_id}:{tag}", source="SparseBodyTrack-v0")  # fmt: skip
+        return MotionClip(
+            self.fps,
+            trans,
+            local,
+            self.offsets,
+            floor_height=self.floor_height,
+            clip_id=f"{self.clip_id}:{tag}",
+            source="SparseBodyTrack-v0",
+        )
 
     def first(self, num_frames: int) -> EpisodeRecord:
         """Copies of the first ``num_frames`` frames (every array is per frame but the skeleton's offsets)."""
-        per_frame = {f.name: getattr(self, f.name)[:num_frames].copy() for f in fields(self)
-                     if isinstance(getattr(self, f.name), np.ndarray) and f.name != "offsets"}  # fmt: skip
+        per_frame = {
+            f.name: getattr(self, f.name)[:num_frames].copy()
+            for f in fields(self)
+            if isinstance(getattr(self, f.name), np.ndarray) and f.name != "offsets"
+        }
         return replace(self, **per_frame)
 
 
@@ -131,8 +141,9 @@ class Episode:
         """Episode frame the next step predicts (the last one once the episode is over)."""
         return min(self.steps, self.record.num_frames - 1)
 
-    def store(self, local: np.ndarray, trans: np.ndarray, pos: np.ndarray, contacts: np.ndarray,
-              penetration: float) -> None:  # fmt: skip
+    def store(
+        self, local: np.ndarray, trans: np.ndarray, pos: np.ndarray, contacts: np.ndarray, penetration: float
+    ) -> None:
         """Record the step's placed pose and its contacts, and count the step."""
         rec, k = self.record, self.steps
         rec.pred_local_rotations[k] = local
@@ -266,17 +277,25 @@ class SparseBodyTrackEnv(gym.Env):
         self._gt_cache: dict[tuple, tuple[dict[str, float], Any]] = {}
 
     # ------------------------------------------------------------------------------------ setup
-    def _load_clips(self, clips: Sequence[MotionClip] | None, protocol: str, split: str,
-                    data_dir: str | os.PathLike | None, progress: bool) -> list[MotionClip]:  # fmt: skip
+    def _load_clips(
+        self,
+        clips: Sequence[MotionClip] | None,
+        protocol: str,
+        split: str,
+        data_dir: str | os.PathLike | None,
+        progress: bool,
+    ) -> list[MotionClip]:
         if clips is None:
             from jlm_env.data.dataset import load_split  # heavy: only when the default data is wanted
 
             try:
-                clips = load_split(protocol=protocol, split=split, data_dir=data_dir, fps=self.fps,
-                                   progress=progress)  # fmt: skip
+                clips = load_split(
+                    protocol=protocol, split=split, data_dir=data_dir, fps=self.fps, progress=progress
+                )
             except FileNotFoundError as err:
                 raise FileNotFoundError(
-                    f"SparseBodyTrack-v0 found no motion data for protocol {protocol!r} split {split!r}: {err}\n"
+                    f"SparseBodyTrack-v0 found no motion data for protocol {protocol!r} "
+                    f"split {split!r}: {err}\n"
                     "Point the env at the data with gym.make('SparseBodyTrack-v0', data_dir='/path/to/data') "
                     "(or set $JLM_ENV_DATA), or pass your own clips=[MotionClip, ...]."
                 ) from err
@@ -287,8 +306,10 @@ class SparseBodyTrackEnv(gym.Env):
             if not isinstance(c, MotionClip):
                 raise TypeError(f"clips must be MotionClip objects, got {type(c).__name__}")
             if abs(c.fps - self.fps) > 1e-6:
-                raise ValueError(f"clip {c.clip_id!r} is at {c.fps} fps but the env runs at {self.fps} fps; "
-                                 "resample it first (jlm_env.data) or pass fps=")  # fmt: skip
+                raise ValueError(
+                    f"clip {c.clip_id!r} is at {c.fps} fps but the env runs at {self.fps} fps; "
+                    "resample it first (jlm_env.data) or pass fps="
+                )
             if c.num_frames < 2:
                 raise ValueError(f"clip {c.clip_id!r} has {c.num_frames} frame(s); an episode needs >= 2")
         ids = [c.clip_id for c in clips]
@@ -304,11 +325,14 @@ class SparseBodyTrackEnv(gym.Env):
             )
         if self.observation_layout == "frame":
             return spaces.Box(low, high, dtype=np.float32)
-        part = spaces.Dict({
-            "rotation": _box(-1, 1, (6,)), "rotation_velocity": _box(-1, 1, (6,)),
-            "position": _box(-POSITION_LIMIT, POSITION_LIMIT, (3,)),
-            "velocity": _box(-VELOCITY_LIMIT, VELOCITY_LIMIT, (3,)),
-        })  # fmt: skip
+        part = spaces.Dict(
+            {
+                "rotation": _box(-1, 1, (6,)),
+                "rotation_velocity": _box(-1, 1, (6,)),
+                "position": _box(-POSITION_LIMIT, POSITION_LIMIT, (3,)),
+                "velocity": _box(-VELOCITY_LIMIT, VELOCITY_LIMIT, (3,)),
+            }
+        )
         return spaces.Dict({**{name: part for name in TRACKER_NAMES}, "valid": spaces.MultiBinary(3)})
 
     # ------------------------------------------------------------------------------------ reset
@@ -319,8 +343,10 @@ class SparseBodyTrackEnv(gym.Env):
         if "clip_id" in options:
             cid = options["clip_id"]
             if cid not in self._by_id:
-                raise ValueError(f"unknown clip_id {cid!r}; this env has {len(self.clips)} clips, e.g. "
-                                 f"{list(self._by_id)[:5]}")  # fmt: skip
+                raise ValueError(
+                    f"unknown clip_id {cid!r}; this env has {len(self.clips)} clips, e.g. "
+                    f"{list(self._by_id)[:5]}"
+                )
             index = self._by_id[cid]
         else:
             index = int(self.np_random.integers(len(self.clips)))
@@ -341,12 +367,15 @@ class SparseBodyTrackEnv(gym.Env):
         if num is None:
             num = T - start
         if not (1 <= start and num >= 1 and start + num <= T):
-            raise ValueError(f"start_frame {start} + num_frames {num} must lie in 1..{T} (clip "
-                             f"{self.clips[index].clip_id!r} has {T} frames; frame 0 only feeds velocities)")  # fmt: skip
+            raise ValueError(
+                f"start_frame {start} + num_frames {num} must lie in 1..{T} (clip "
+                f"{self.clips[index].clip_id!r} has {T} frames; frame 0 only feeds velocities)"
+            )
         return index, start, num
 
-    def reset(self, *, seed: int | None = None,
-              options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:  # fmt: skip
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[Any, dict[str, Any]]:
         """Start an episode on a clip segment (options: ``clip_id``, ``start_frame``, ``num_frames``)."""
         super().reset(seed=seed)
         index, start, n = self._choose_segment(dict(options or {}))
@@ -367,13 +396,22 @@ class SparseBodyTrackEnv(gym.Env):
         n = stop - start
         gt_positions = clip.joint_positions[start:stop]  # the clip's cached FK: target's would run it again
         record = EpisodeRecord(
-            clip_id=clip.clip_id, fps=self.fps, start_frame=start, floor_height=floor_of(clip),
-            pred_local_rotations=np.zeros((n, NUM_JOINTS, 3, 3)), pred_root_translation=np.zeros((n, 3)),
-            pred_positions=np.zeros((n, NUM_JOINTS, 3)), gt_local_rotations=target.local_rotations,
-            gt_root_translation=target.root_translation, gt_positions=gt_positions, tracker_valid=valid,
-            signal=signal, offsets=clip.offsets,
-            contacts=np.zeros((n, len(CONTACT_JOINTS)), dtype=bool), penetration=np.zeros(n),
-        )  # fmt: skip
+            clip_id=clip.clip_id,
+            fps=self.fps,
+            start_frame=start,
+            floor_height=floor_of(clip),
+            pred_local_rotations=np.zeros((n, NUM_JOINTS, 3, 3)),
+            pred_root_translation=np.zeros((n, 3)),
+            pred_positions=np.zeros((n, NUM_JOINTS, 3)),
+            gt_local_rotations=target.local_rotations,
+            gt_root_translation=target.root_translation,
+            gt_positions=gt_positions,
+            tracker_valid=valid,
+            signal=signal,
+            offsets=clip.offsets,
+            contacts=np.zeros((n, len(CONTACT_JOINTS)), dtype=bool),
+            penetration=np.zeros(n),
+        )
         return Episode(record, head)
 
     def _tracking(self, clip: MotionClip, start: int, stop: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -386,8 +424,10 @@ class SparseBodyTrackEnv(gym.Env):
         signal = encode_tracker_poses(rot, pos)
         low, high = signal_bounds()
         if not (np.all(signal >= low) and np.all(signal <= high)):
-            raise ValueError(f"clip {clip.clip_id!r} leaves the observation bounds (|position| <= {POSITION_LIMIT} m, "
-                             f"|velocity| <= {VELOCITY_LIMIT} m/frame)")  # fmt: skip
+            raise ValueError(
+                f"clip {clip.clip_id!r} leaves the observation bounds (|position| <= {POSITION_LIMIT} m, "
+                f"|velocity| <= {VELOCITY_LIMIT} m/frame)"
+            )
         return signal, valid[1:], pos[1:, 0].astype(np.float64)  # row 0 is the frame before (velocities)
 
     def _begin_physics(self, record: EpisodeRecord) -> None:
@@ -409,9 +449,11 @@ class SparseBodyTrackEnv(gym.Env):
     def _check_action(self, action: Any) -> np.ndarray:
         a = np.asarray(action, dtype=np.float64)
         if a.shape != (self.action_dim,):
-            raise ValueError(f"action must have shape ({self.action_dim},) "
-                             f"({'root + 21 joints in 6D' + (' + pelvis offset' if self.action_dim > POSE_DIM else '')}), "
-                             f"got {a.shape}")  # fmt: skip
+            raise ValueError(
+                f"action must have shape ({self.action_dim},) "
+                f"({'root + 21 joints in 6D' + (' + pelvis offset' if self.action_dim > POSE_DIM else '')}), "
+                f"got {a.shape}"
+            )
         if not np.isfinite(a).all():
             bad = "NaN" if np.isnan(a).any() else "inf"
             raise ValueError(f"action contains {bad} at index {int(np.argmax(~np.isfinite(a)))}")
@@ -452,8 +494,9 @@ class SparseBodyTrackEnv(gym.Env):
             trans = ep.record.gt_root_translation[k]
         return local, trans, kin.forward(trans)[0]
 
-    def _contacts(self, ep: Episode, local: np.ndarray, trans: np.ndarray,
-                  pos: np.ndarray) -> tuple[np.ndarray, float]:  # fmt: skip
+    def _contacts(
+        self, ep: Episode, local: np.ndarray, trans: np.ndarray, pos: np.ndarray
+    ) -> tuple[np.ndarray, float]:
         """Foot contacts (4,) and penetration (m) of the frame: MuJoCo's, or from the joint heights."""
         if self.physics:
             return self._phys.step(ep.steps, trans, local)
@@ -476,9 +519,14 @@ class SparseBodyTrackEnv(gym.Env):
         """The info of step ``k`` (module docstring); its tracker fields describe frame ``nxt``, the next
         observation's."""
         rec = ep.record
-        return {**self._base_info(nxt), "frame": rec.start_frame + k, "mpjpe": mpjpe,
-                "joint_errors": errors, "contacts": rec.contacts[k].copy(),
-                "penetration": float(rec.penetration[k])}  # fmt: skip
+        return {
+            **self._base_info(nxt),
+            "frame": rec.start_frame + k,
+            "mpjpe": mpjpe,
+            "joint_errors": errors,
+            "contacts": rec.contacts[k].copy(),
+            "penetration": float(rec.penetration[k]),
+        }
 
     # ------------------------------------------------------------------------------ observations
     def _observation(self, k: int) -> Any:
@@ -495,16 +543,21 @@ class SparseBodyTrackEnv(gym.Env):
         out: dict[str, Any] = {}
         for t, name in enumerate(TRACKER_NAMES):
             out[name] = {
-                "rotation": row[6 * t : 6 * t + 6].copy(), "rotation_velocity": row[18 + 6 * t : 24 + 6 * t].copy(),
-                "position": row[36 + 3 * t : 39 + 3 * t].copy(), "velocity": row[45 + 3 * t : 48 + 3 * t].copy(),
-            }  # fmt: skip
+                "rotation": row[6 * t : 6 * t + 6].copy(),
+                "rotation_velocity": row[18 + 6 * t : 24 + 6 * t].copy(),
+                "position": row[36 + 3 * t : 39 + 3 * t].copy(),
+                "velocity": row[45 + 3 * t : 48 + 3 * t].copy(),
+            }
         out["valid"] = rec.tracker_valid[k].astype(np.int8)
         return out
 
     def _base_info(self, k: int) -> dict[str, Any]:
         rec = self._episode.record
-        return {"clip_id": rec.clip_id, "valid_frames": min(self.window, k + 1),
-                "tracker_valid": rec.tracker_valid[k].copy()}  # fmt: skip
+        return {
+            "clip_id": rec.clip_id,
+            "valid_frames": min(self.window, k + 1),
+            "tracker_valid": rec.tracker_valid[k].copy(),
+        }
 
     # ---------------------------------------------------------------------------- episode results
     def episode_record(self) -> EpisodeRecord:
@@ -518,8 +571,14 @@ class SparseBodyTrackEnv(gym.Env):
         rec = self.episode_record()
         if rec.num_frames == 0:
             raise RuntimeError("no frame predicted yet in this episode")
-        metrics = kinematic_metrics(rec.pred_positions, rec.gt_positions, rec.pred_local_rotations,
-                                    rec.gt_local_rotations, rec.floor_height, self.fps)  # fmt: skip
+        metrics = kinematic_metrics(
+            rec.pred_positions,
+            rec.gt_positions,
+            rec.pred_local_rotations,
+            rec.gt_local_rotations,
+            rec.floor_height,
+            self.fps,
+        )
         gt_metrics, gt_replay = self._ground_truth_results(rec)
         if self.physics:
             from jlm_env.metrics.physical import physical_metrics
@@ -533,14 +592,21 @@ class SparseBodyTrackEnv(gym.Env):
         segment: they do not depend on the agent, and replaying the same clip again is the common case."""
         key = (rec.clip_id, rec.start_frame, rec.num_frames, self.physics, self.physics_residual)
         if key not in self._gt_cache:
-            gt_metrics = kinematic_metrics(rec.gt_positions, rec.gt_positions, rec.gt_local_rotations,
-                                           rec.gt_local_rotations, rec.floor_height, self.fps)  # fmt: skip
+            gt_metrics = kinematic_metrics(
+                rec.gt_positions,
+                rec.gt_positions,
+                rec.gt_local_rotations,
+                rec.gt_local_rotations,
+                rec.floor_height,
+                self.fps,
+            )
             gt_replay = None
             if self.physics:
                 from jlm_env.metrics.physical import physical_metrics
 
-                gt_replay = self._phys.ground_truth(rec.gt_root_translation, rec.gt_local_rotations, self.fps,
-                                                    residual=self.physics_residual)  # fmt: skip
+                gt_replay = self._phys.ground_truth(
+                    rec.gt_root_translation, rec.gt_local_rotations, self.fps, residual=self.physics_residual
+                )
                 gt_metrics.update(physical_metrics(gt_replay, gt_replay, self.fps))
             if len(self._gt_cache) >= GT_CACHE_SIZE:
                 self._gt_cache.pop(next(iter(self._gt_cache)))
@@ -570,14 +636,18 @@ class SparseBodyTrackEnv(gym.Env):
         if self._renderer is None:
             from jlm_env.envs.render import BodyRenderer
 
-            self._renderer = BodyRenderer(self.width, self.height, human=self.render_mode == "human",
-                                          quality=self.render_quality)  # fmt: skip
+            self._renderer = BodyRenderer(
+                self.width, self.height, human=self.render_mode == "human", quality=self.render_quality
+            )
         last = ep.steps - 1
         gt = max(last, 0)
         pred = None
         if last >= 0:
-            pred = (rec.pred_root_translation[last], rec.pred_local_rotations[last],
-                    np.linalg.norm(rec.pred_positions[last] - rec.gt_positions[last], axis=-1))  # fmt: skip
+            pred = (
+                rec.pred_root_translation[last],
+                rec.pred_local_rotations[last],
+                np.linalg.norm(rec.pred_positions[last] - rec.gt_positions[last], axis=-1),
+            )
         return self._renderer.draw(
             rec.offsets, rec.floor_height, (rec.gt_root_translation[gt], rec.gt_local_rotations[gt]), pred
         )

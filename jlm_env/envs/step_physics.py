@@ -110,7 +110,7 @@ class StepPhysics:
         qpos[cols] = trans
         qpos[cols[2]] -= self._floor
         flat = np.ascontiguousarray(local, dtype=np.float64).reshape(len(local), 9)
-        for view, mat in zip(self._quat_views, flat):
+        for view, mat in zip(self._quat_views, flat, strict=True):
             mujoco.mju_mat2Quat(view, mat)
 
     def episode(self, fps: float, residual: bool = True) -> EpisodeReplay:
@@ -121,11 +121,18 @@ class StepPhysics:
             points = self.replayer.support_points(self._xpos[:n], self._xmat[:n])
             force = self.replayer.residual_solver.solve(self._qpos[:n], points, fps).force
         foot = self._foot[:n]
-        return EpisodeReplay(fps=float(fps), body_weight=self.replayer.body_weight, lowest_height=self._lowest[:n].copy(),
-                             foot_height=np.stack([foot[:, :2].min(axis=1), foot[:, 2:].min(axis=1)], axis=1),
-                             foot_geom_height=foot.copy(), foot_geom_xy=self._foot_xy[:n].copy(), residual_force=force)  # fmt: skip
+        return EpisodeReplay(
+            fps=float(fps),
+            body_weight=self.replayer.body_weight,
+            lowest_height=self._lowest[:n].copy(),
+            foot_height=np.stack([foot[:, :2].min(axis=1), foot[:, 2:].min(axis=1)], axis=1),
+            foot_geom_height=foot.copy(),
+            foot_geom_xy=self._foot_xy[:n].copy(),
+            residual_force=force,
+        )
 
-    def ground_truth(self, root_translation: np.ndarray, local_rotations: np.ndarray, fps: float,
-                     residual: bool = True):  # fmt: skip
+    def ground_truth(
+        self, root_translation: np.ndarray, local_rotations: np.ndarray, fps: float, residual: bool = True
+    ):
         """The ground truth replayed the batched way (:meth:`Replayer.replay`)."""
         return self.replayer.replay(root_translation, local_rotations, self._floor, fps, residual=residual)

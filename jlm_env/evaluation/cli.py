@@ -11,9 +11,10 @@ import argparse
 import datetime as _dt
 import subprocess
 import sys
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 from jlm_env.io_utils import atomic_write_text
 from jlm_env.motion import MotionClip
@@ -56,14 +57,21 @@ class EvaluationOutcome:
 
 def git_commit() -> str:
     try:
-        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, timeout=10,
-                             cwd=Path(__file__).resolve().parent)  # fmt: skip
+        out = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"],
+            capture_output=True,
+            text=True,
+            timeout=10,
+            cwd=Path(__file__).resolve().parent,
+        )
     except (OSError, subprocess.SubprocessError):
         return "unknown"
     return out.stdout.strip() or "unknown"
 
 
-def select_clips(clips: Sequence[MotionClip], ids: Sequence[str] | None, max_frames: int | None) -> list[MotionClip]:
+def select_clips(
+    clips: Sequence[MotionClip], ids: Sequence[str] | None, max_frames: int | None
+) -> list[MotionClip]:
     """The clips named in ``ids`` (all if None), each cut to its first ``max_frames`` frames."""
     chosen = list(clips)
     if ids:
@@ -74,13 +82,20 @@ def select_clips(clips: Sequence[MotionClip], ids: Sequence[str] | None, max_fra
         chosen = [by_id[i] for i in ids]
     if max_frames is not None:
         if max_frames < 5:
-            raise ValueError(f"--max-frames must be at least 5 (jitter needs 4 scored frames), got {max_frames}")
+            raise ValueError(
+                f"--max-frames must be at least 5 (jitter needs 4 scored frames), got {max_frames}"
+            )
         chosen = [c[:max_frames] for c in chosen]
     return chosen
 
 
-def build_trackers(specs: Sequence[str | Tracker], weights: dict[str, str], device: str,
-                   skip_missing: bool, bf16: bool = False) -> tuple[dict[str, Tracker], dict[str, str]]:  # fmt: skip
+def build_trackers(
+    specs: Sequence[str | Tracker],
+    weights: dict[str, str],
+    device: str,
+    skip_missing: bool,
+    bf16: bool = False,
+) -> tuple[dict[str, Tracker], dict[str, str]]:
     """name -> tracker, and name -> reason for the ones skipped (missing weights, only if ``skip_missing``).
     Specs are built by :func:`jlm_env.trackers.make_tracker` (``bf16``: in bf16 where a tracker supports
     it); Tracker objects are used as they are, under their ``name``."""
@@ -104,8 +119,15 @@ def build_trackers(specs: Sequence[str | Tracker], weights: dict[str, str], devi
     return trackers, skipped
 
 
-def render_worst(root: Path, trackers: dict[str, Any], clips: Sequence[MotionClip], doc: dict[str, Any],
-                 evaluations: dict[str, list[Any]], k: int, progress: bool) -> list[Any]:  # fmt: skip
+def render_worst(
+    root: Path,
+    trackers: dict[str, Any],
+    clips: Sequence[MotionClip],
+    doc: dict[str, Any],
+    evaluations: dict[str, list[Any]],
+    k: int,
+    progress: bool,
+) -> list[Any]:
     """MP4 + GIF of the ``k`` clips where the best tracker (by MPJPE) does worst. Existing files are kept
     when the ``.source`` file beside them names the same tracker fingerprint (the same weights), else they
     are rendered again, so that a retrained tracker's videos are not stale."""
@@ -129,9 +151,16 @@ def render_worst(root: Path, trackers: dict[str, Any], clips: Sequence[MotionCli
         made_by = ev.fingerprint or best
         if not (mp4.exists() and gif.exists() and source.exists() and source.read_text() == made_by):
             motion, _ = harness.tracker_motion(trackers[best], clip, "batched")
-            video.render_comparison(pipeline.target_frames(clip), motion, pipeline.floor_of(clip), clip.fps,
-                                    mp4, gif, title=clip.clip_id,
-                                    pred_name=best)  # fmt: skip
+            video.render_comparison(
+                pipeline.target_frames(clip),
+                motion,
+                pipeline.floor_of(clip),
+                clip.fps,
+                mp4,
+                gif,
+                title=clip.clip_id,
+                pred_name=best,
+            )
             atomic_write_text(source, made_by)
         out.append(ClipVideo(ev.clip_id, best, f"{stem}.mp4", f"{stem}.gif", ev.metrics["MPJPE"]))
     return out
@@ -152,20 +181,45 @@ def run_evaluation(req: EvaluationRequest) -> EvaluationOutcome:
     root = Path(req.out)
     run = RunFolder(root)
     names = [t.name if isinstance(t, Tracker) else t for t in req.trackers]
-    run.check_config({"protocol": req.protocol, "split": req.split, "mode": req.mode, "physics": req.physics,
-                      "joint_sets": req.joint_sets, "max_frames": req.max_frames, "trackers": names,
-                      "clips": list(req.clips) if req.clips else None})  # fmt: skip
-    trackers, skipped = build_trackers(req.trackers, req.weights, req.device, req.skip_missing_weights, req.bf16)
+    run.check_config(
+        {
+            "protocol": req.protocol,
+            "split": req.split,
+            "mode": req.mode,
+            "physics": req.physics,
+            "joint_sets": req.joint_sets,
+            "max_frames": req.max_frames,
+            "trackers": names,
+            "clips": list(req.clips) if req.clips else None,
+        }
+    )
+    trackers, skipped = build_trackers(
+        req.trackers, req.weights, req.device, req.skip_missing_weights, req.bf16
+    )
     if not trackers:
         raise ValueError(f"no tracker to evaluate ({'; '.join(skipped.values())})")
-    clips = load_split(req.protocol, req.split, data_dir=req.data_dir, progress=req.progress,
-                       splits_dir=req.splits_dir, body_model=req.body_model, paper_mode=req.paper_mode)  # fmt: skip
+    clips = load_split(
+        req.protocol,
+        req.split,
+        data_dir=req.data_dir,
+        progress=req.progress,
+        splits_dir=req.splits_dir,
+        body_model=req.body_model,
+        paper_mode=req.paper_mode,
+    )
     clips = select_clips(clips, req.clips, req.max_frames)
     physics = harness.PhysicsJudge() if req.physics else None
     prints = {name: tracker.fingerprint for name, tracker in trackers.items()}
-    evaluations = harness.evaluate_clips(run, trackers, clips, mode=req.mode, physics=physics,
-                                         joint_sets=req.joint_sets, progress=req.progress,
-                                         fingerprints=prints)  # fmt: skip
+    evaluations = harness.evaluate_clips(
+        run,
+        trackers,
+        clips,
+        mode=req.mode,
+        physics=physics,
+        joint_sets=req.joint_sets,
+        progress=req.progress,
+        fingerprints=prints,
+    )
     notes = [f"Tracker {name} was skipped: {why}" for name, why in skipped.items()]
     if not req.physics:
         notes.append("Physics replay was off (--no-physics): no physical metrics.")
@@ -173,17 +227,29 @@ def run_evaluation(req: EvaluationRequest) -> EvaluationOutcome:
         notes.append(f"Each clip was cut to its first {req.max_frames} frames (--max-frames).")
     if req.bf16:
         in_bf16 = [name for name, tracker in trackers.items() if tracker.bf16]
-        notes.append(f"Learned trackers ran under bf16 autocast (--bf16): {', '.join(in_bf16) or 'none'}; "
-                     "their figures differ slightly from fp32.")
+        notes.append(
+            f"Learned trackers ran under bf16 autocast (--bf16): {', '.join(in_bf16) or 'none'}; "
+            "their figures differ slightly from fp32."
+        )
     notes.append(f"Upper/lower joint sets: {req.joint_sets}.")
     doc = metrics_document(
-        evaluations, protocol=req.protocol, split=req.split, mode=req.mode,
-        created=_dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"), git_commit=git_commit(),
-        extra={"notes": notes, "skipped": skipped, "precision": "bf16" if req.bf16 else "fp32",
-               "frames": sum(len(c) - 1 for c in clips),
-               "timings_s": {n: {k: sum(ev.timings.get(k, 0.0) for ev in evs) for k in ("inference", "physics")}
-                             for n, evs in evaluations.items()}},
-    )  # fmt: skip
+        evaluations,
+        protocol=req.protocol,
+        split=req.split,
+        mode=req.mode,
+        created=_dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        git_commit=git_commit(),
+        extra={
+            "notes": notes,
+            "skipped": skipped,
+            "precision": "bf16" if req.bf16 else "fp32",
+            "frames": sum(len(c) - 1 for c in clips),
+            "timings_s": {
+                n: {k: sum(ev.timings.get(k, 0.0) for ev in evs) for k in ("inference", "physics")}
+                for n, evs in evaluations.items()
+            },
+        },
+    )
     run.write_aggregates(doc, evaluations)
     videos = render_worst(root, trackers, clips, doc, evaluations, req.videos, req.progress)
     fps = clips[0].fps if clips else 60.0
@@ -212,19 +278,38 @@ def _print_outcome(out: EvaluationOutcome) -> None:
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     req = EvaluationRequest(
-        trackers=args.tracker, out=Path(args.out or f"results/{args.protocol}-{args.split}-{args.mode}"),
-        protocol=args.protocol, split=args.split, mode=args.mode, weights=_weights(args.weights),
-        clips=args.clips, max_frames=args.max_frames, physics=not args.no_physics, joint_sets=args.joint_sets,
-        videos=args.videos, data_dir=args.data_dir, splits_dir=args.splits_dir, body_model=args.body_model,
-        paper_mode=not args.true_shape, device=args.device, bf16=args.bf16, progress=not args.quiet,
-    )  # fmt: skip
+        trackers=args.tracker,
+        out=Path(args.out or f"results/{args.protocol}-{args.split}-{args.mode}"),
+        protocol=args.protocol,
+        split=args.split,
+        mode=args.mode,
+        weights=_weights(args.weights),
+        clips=args.clips,
+        max_frames=args.max_frames,
+        physics=not args.no_physics,
+        joint_sets=args.joint_sets,
+        videos=args.videos,
+        data_dir=args.data_dir,
+        splits_dir=args.splits_dir,
+        body_model=args.body_model,
+        paper_mode=not args.true_shape,
+        device=args.device,
+        bf16=args.bf16,
+        progress=not args.quiet,
+    )
     _print_outcome(run_evaluation(req))
     return 0
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
-    req = EvaluationRequest(trackers=demo_trackers(), out=Path(args.out), videos=args.videos,
-                            skip_missing_weights=True, data_dir=args.data_dir, progress=not args.quiet)  # fmt: skip
+    req = EvaluationRequest(
+        trackers=demo_trackers(),
+        out=Path(args.out),
+        videos=args.videos,
+        skip_missing_weights=True,
+        data_dir=args.data_dir,
+        progress=not args.quiet,
+    )
     _print_outcome(run_evaluation(req))
     return 0
 
@@ -252,8 +337,17 @@ def _cmd_render(args: argparse.Namespace) -> int:
     mp4 = Path(args.out or f"results/render/{safe_name(args.clip)}_{safe_name(args.tracker)}.mp4")
     gif = mp4.with_suffix(".gif") if args.gif else None
     gt = pipeline.target_frames(clip)
-    paths = video.render_comparison(gt, motion, pipeline.floor_of(clip), clip.fps, mp4, gif,
-                                    max_seconds=args.seconds, title=clip.clip_id, pred_name=args.tracker)  # fmt: skip
+    paths = video.render_comparison(
+        gt,
+        motion,
+        pipeline.floor_of(clip),
+        clip.fps,
+        mp4,
+        gif,
+        max_seconds=args.seconds,
+        title=clip.clip_id,
+        pred_name=args.tracker,
+    )
     for p in paths:
         print(p.resolve())
     return 0
@@ -274,44 +368,77 @@ def _cmd_trackers(args: argparse.Namespace) -> int:
 
 
 def _common(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--data-dir", default=None, help="motion data folder (default: $JLM_ENV_DATA or ../shared/data)")
+    p.add_argument(
+        "--data-dir", default=None, help="motion data folder (default: $JLM_ENV_DATA or ../shared/data)"
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
 def register(subparsers: Any) -> None:
     """Add ``evaluate``, ``render`` and ``demo`` to the ``jlm-env`` command."""
-    p = subparsers.add_parser("evaluate", help="score trackers on a protocol split (kinematic + physics metrics)",
-                              description="Run every tracker on every clip of a split, write metrics.json, "
-                              "per_clip.csv, summary.md and report.html. Finished clips are not redone.")  # fmt: skip
-    p.add_argument("--tracker", action="append", required=True,
-                   help="tracker spec (NAME[:CONFIG] of a registered tracker, see `jlm-env trackers`, or "
-                        "package.module:NAME); repeat")
+    p = subparsers.add_parser(
+        "evaluate",
+        help="score trackers on a protocol split (kinematic + physics metrics)",
+        description="Run every tracker on every clip of a split, write metrics.json, "
+        "per_clip.csv, summary.md and report.html. Finished clips are not redone.",
+    )
+    p.add_argument(
+        "--tracker",
+        action="append",
+        required=True,
+        help="tracker spec (NAME[:CONFIG] of a registered tracker, see `jlm-env trackers`, or "
+        "package.module:NAME); repeat",
+    )
     p.add_argument("--protocol", default="cmu-sample")
     p.add_argument("--split", default="test")
-    p.add_argument("--mode", choices=("batched", "streaming"), default="batched",
-                   help="batched: tracker.predict per clip; streaming: tracker.act per frame through the env")
+    p.add_argument(
+        "--mode",
+        choices=("batched", "streaming"),
+        default="batched",
+        help="batched: tracker.predict per clip; streaming: tracker.act per frame through the env",
+    )
     p.add_argument("--out", default=None, help="run folder (default results/PROTOCOL-SPLIT-MODE)")
     p.add_argument("--weights", action="append", default=[], metavar="NAME=PATH", help="weights of a tracker")
     p.add_argument("--clips", nargs="+", default=None, metavar="ID", help="only these clips")
-    p.add_argument("--splits-dir", default=None, metavar="DIR",
-                   help="AMASS protocols: folder of <subset>/{train,test}_split.txt "
-                   "(default ../shared/reference/amass-splits/protocol1)")
-    p.add_argument("--body-model", default=None, metavar="DIR",
-                   help="AMASS: SMPL-H/SMPL-X body-model .npz files (default: mean-shape skeleton, with a warning)")
-    p.add_argument("--true-shape", action="store_true",
-                   help="AMASS: each clip's gender and betas instead of the references' male, zero-betas body")
+    p.add_argument(
+        "--splits-dir",
+        default=None,
+        metavar="DIR",
+        help="AMASS protocols: folder of <subset>/{train,test}_split.txt "
+        "(default ../shared/reference/amass-splits/protocol1)",
+    )
+    p.add_argument(
+        "--body-model",
+        default=None,
+        metavar="DIR",
+        help="AMASS: SMPL-H/SMPL-X body-model .npz files (default: mean-shape skeleton, with a warning)",
+    )
+    p.add_argument(
+        "--true-shape",
+        action="store_true",
+        help="AMASS: each clip's gender and betas instead of the references' male, zero-betas body",
+    )
     p.add_argument("--max-frames", type=int, default=None, help="cut each clip to its first N frames")
-    p.add_argument("--no-physics", action="store_true", help="skip the MuJoCo replay (kinematic metrics only)")
-    p.add_argument("--joint-sets", choices=("jlm", "agrol"), default="jlm", help="upper/lower body joint sets")
+    p.add_argument(
+        "--no-physics", action="store_true", help="skip the MuJoCo replay (kinematic metrics only)"
+    )
+    p.add_argument(
+        "--joint-sets", choices=("jlm", "agrol"), default="jlm", help="upper/lower body joint sets"
+    )
     p.add_argument("--videos", type=int, default=3, metavar="K", help="render the K worst clips (0: none)")
     p.add_argument("--device", default="cpu")
-    p.add_argument("--bf16", action="store_true",
-                   help="run the learned trackers under bf16 autocast: faster on CPUs with AVX512-BF16 "
-                        "or AMX and on GPUs; figures differ slightly from the fp32 default")  # fmt: skip
+    p.add_argument(
+        "--bf16",
+        action="store_true",
+        help="run the learned trackers under bf16 autocast: faster on CPUs with AVX512-BF16 "
+        "or AMX and on GPUs; figures differ slightly from the fp32 default",
+    )
     _common(p)
     p.set_defaults(func=_cmd_evaluate)
 
-    p = subparsers.add_parser("render", help="MP4 (and GIF) of a clip: ground truth beside a tracker's prediction")
+    p = subparsers.add_parser(
+        "render", help="MP4 (and GIF) of a clip: ground truth beside a tracker's prediction"
+    )
     p.add_argument("clip", help="clip id, e.g. 09_10")
     p.add_argument("--tracker", default="tpose")
     p.add_argument("--weights", default=None)
@@ -324,16 +451,22 @@ def register(subparsers: Any) -> None:
     _common(p)
     p.set_defaults(func=_cmd_render)
 
-    p = subparsers.add_parser("trackers", help="list the registered trackers (built-in and plugins)",
-                              description="List every tracker registered through the 'jlm_env.trackers' entry "
-                              "points, with its configurations; any of them is a --tracker spec, as is "
-                              "package.module:NAME.")  # fmt: skip
+    p = subparsers.add_parser(
+        "trackers",
+        help="list the registered trackers (built-in and plugins)",
+        description="List every tracker registered through the 'jlm_env.trackers' entry "
+        "points, with its configurations; any of them is a --tracker spec, as is "
+        "package.module:NAME.",
+    )
     p.set_defaults(func=_cmd_trackers)
 
-    p = subparsers.add_parser("demo", help="the built-in trackers on cmu-sample test -> results/demo/report.html",
-                              description="Evaluate the registered trackers marked for the demo (tpose, "
-                              "avatarposer, agrol-mlp and jlm; a learned tracker whose weights are missing is "
-                              "skipped with a warning) on the cmu-sample test split.")  # fmt: skip
+    p = subparsers.add_parser(
+        "demo",
+        help="the built-in trackers on cmu-sample test -> results/demo/report.html",
+        description="Evaluate the registered trackers marked for the demo (tpose, "
+        "avatarposer, agrol-mlp and jlm; a learned tracker whose weights are missing is "
+        "skipped with a warning) on the cmu-sample test split.",
+    )
     p.add_argument("--out", default="results/demo")
     p.add_argument("--videos", type=int, default=3, metavar="K")
     _common(p)

@@ -68,7 +68,11 @@ def predict(tracker: Tracker, clip: MotionClip, mode: str = "batched") -> tuple[
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
     t0 = time.perf_counter()
-    poses = predict_batched(tracker, clip_signals(clip)) if mode == "batched" else predict_streaming(tracker, clip)
+    poses = (
+        predict_batched(tracker, clip_signals(clip))
+        if mode == "batched"
+        else predict_streaming(tracker, clip)
+    )
     return poses, time.perf_counter() - t0
 
 
@@ -79,26 +83,44 @@ def _contact_strings(contacts: np.ndarray) -> list[str]:
     return ["".join("1" if c else "0" for c in contacts[:, k]) for k in range(contacts.shape[1])]
 
 
-def score(tracker_name: str, clip: MotionClip, motion: PlacedMotion, physical: dict[str, float] | None = None,
-          joint_sets: str = "jlm", timings: dict[str, float] | None = None) -> ClipEvaluation:  # fmt: skip
+def score(
+    tracker_name: str,
+    clip: MotionClip,
+    motion: PlacedMotion,
+    physical: dict[str, float] | None = None,
+    joint_sets: str = "jlm",
+    timings: dict[str, float] | None = None,
+) -> ClipEvaluation:
     """Kinematic metrics of ``motion`` against frames 1..T-1 of ``clip`` (+ given physical metrics)."""
     gt = target_frames(clip)
     if motion.joint_positions.shape != gt.joint_positions.shape:
-        raise ValueError(f"{tracker_name} on {clip.clip_id}: prediction {motion.joint_positions.shape} vs "
-                         f"ground truth {gt.joint_positions.shape}")  # fmt: skip
+        raise ValueError(
+            f"{tracker_name} on {clip.clip_id}: prediction {motion.joint_positions.shape} vs "
+            f"ground truth {gt.joint_positions.shape}"
+        )
     floor = floor_of(clip)
-    metrics = kinematic_metrics(motion.joint_positions, gt.joint_positions, motion.local_rotations,
-                                gt.local_rotations, floor, fps=clip.fps, joint_sets=joint_sets)  # fmt: skip
+    metrics = kinematic_metrics(
+        motion.joint_positions,
+        gt.joint_positions,
+        motion.local_rotations,
+        gt.local_rotations,
+        floor,
+        fps=clip.fps,
+        joint_sets=joint_sets,
+    )
     metrics.update(physical or {})
     gt_contacts = contacts_of(clip)[1:]
     return ClipEvaluation(
-        tracker=tracker_name, clip_id=clip.clip_id, num_frames=len(gt), metrics=metrics,
+        tracker=tracker_name,
+        clip_id=clip.clip_id,
+        num_frames=len(gt),
+        metrics=metrics,
         per_joint_error=per_joint_position_error(motion.joint_positions, gt.joint_positions).tolist(),
         per_frame_error=per_frame_position_error(motion.joint_positions, gt.joint_positions).tolist(),
         contacts_gt=_contact_strings(gt_contacts),
         contacts_pred=_contact_strings(contact_labels(motion.joint_positions, floor, clip.fps)),
         timings=dict(timings or {}),
-    )  # fmt: skip
+    )
 
 
 def ground_truth_motion(clip: MotionClip) -> PlacedMotion:
@@ -114,8 +136,9 @@ def tracker_motion(tracker: Tracker, clip: MotionClip, mode: str = "batched") ->
 
 
 #: Joints drawn in contact plots, named (for labels).
-CONTACT_LABELS: tuple[str, ...] = tuple({7: "L ankle", 8: "R ankle", 10: "L toe", 11: "R toe"}[j]
-                                        for j in CONTACT_JOINTS)  # fmt: skip
+CONTACT_LABELS: tuple[str, ...] = tuple(
+    {7: "L ankle", 8: "R ankle", 10: "L toe", 11: "R toe"}[j] for j in CONTACT_JOINTS
+)
 
 
 # ------------------------------------------------------------------------------------------ physics
@@ -134,7 +157,9 @@ class PhysicsJudge:
 
     def replay(self, clip: MotionClip, motion: PlacedMotion) -> Any:
         self._replayer.set_offsets(clip.offsets)
-        return self._replayer.replay(motion.root_translation, motion.local_rotations, floor_of(clip), fps=clip.fps)
+        return self._replayer.replay(
+            motion.root_translation, motion.local_rotations, floor_of(clip), fps=clip.fps
+        )
 
     def metrics(self, pred_replay: Any, gt_replay: Any, fps: float) -> dict[str, float]:
         return {k: float(v) for k, v in self._physical_metrics(pred_replay, gt_replay, fps).items()}
@@ -143,10 +168,16 @@ class PhysicsJudge:
 # -------------------------------------------------------------------------------------------- a run
 
 
-def evaluate_clips(run: RunFolder, trackers: Mapping[str, Tracker], clips: Sequence[MotionClip],
-                   mode: str = "batched", physics: PhysicsJudge | None = None, joint_sets: str = "jlm",
-                   progress: bool = True, fingerprints: Mapping[str, str] | None = None,
-                   ) -> dict[str, list[ClipEvaluation]]:  # fmt: skip
+def evaluate_clips(
+    run: RunFolder,
+    trackers: Mapping[str, Tracker],
+    clips: Sequence[MotionClip],
+    mode: str = "batched",
+    physics: PhysicsJudge | None = None,
+    joint_sets: str = "jlm",
+    progress: bool = True,
+    fingerprints: Mapping[str, str] | None = None,
+) -> dict[str, list[ClipEvaluation]]:
     """Every tracker (and the ground truth, as GROUND_TRUTH) on every clip. A (tracker, clip) pair whose
     result file exists, with the same fingerprint (``fingerprints[name]``, default the name), is read back,
     not redone; each new result is saved as soon as it is scored, so an interrupted run resumes where it

@@ -7,7 +7,7 @@ state and no display needed) and returns the encoded PNG.
 from __future__ import annotations
 
 import io
-from typing import Mapping, Sequence
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -25,7 +25,9 @@ def _png(fig: Figure, dpi: int = 100) -> bytes:
     return buf.getvalue()
 
 
-def per_joint_error_png(errors: Mapping[str, Sequence[float]], title: str = "Per-joint position error") -> bytes:
+def per_joint_error_png(
+    errors: Mapping[str, Sequence[float]], title: str = "Per-joint position error"
+) -> bytes:
     """Grouped bars: mean position error (cm) of each of the 22 joints, one colour per tracker."""
     fig = Figure(figsize=(12, 4))
     ax = fig.add_subplot()
@@ -33,8 +35,13 @@ def per_joint_error_png(errors: Mapping[str, Sequence[float]], title: str = "Per
     width = 0.8 / max(len(names), 1)
     x = np.arange(len(JOINT_NAMES))
     for k, name in enumerate(names):
-        ax.bar(x + (k - (len(names) - 1) / 2) * width, np.asarray(errors[name]), width, label=name,
-               color=_COLORS[k % len(_COLORS)])  # fmt: skip
+        ax.bar(
+            x + (k - (len(names) - 1) / 2) * width,
+            np.asarray(errors[name]),
+            width,
+            label=name,
+            color=_COLORS[k % len(_COLORS)],
+        )
     ax.set_xticks(x, JOINT_NAMES, rotation=60, ha="right", fontsize=8)
     ax.set_ylabel("mean position error (cm)")
     ax.set_title(title)
@@ -62,11 +69,17 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
     """(start, length) of each run of True in a 1-D bool array."""
     m = np.concatenate([[False], np.asarray(mask, dtype=bool), [False]])
     edges = np.flatnonzero(np.diff(m.astype(np.int8)))
-    return [(int(a), int(b - a)) for a, b in zip(edges[::2], edges[1::2])]
+    return [(int(a), int(b - a)) for a, b in zip(edges[::2], edges[1::2], strict=True)]
 
 
-def contact_timeline_png(gt: np.ndarray, pred: np.ndarray, labels: Sequence[str], fps: float, title: str,
-                         pred_name: str = "prediction") -> bytes:  # fmt: skip
+def contact_timeline_png(
+    gt: np.ndarray,
+    pred: np.ndarray,
+    labels: Sequence[str],
+    fps: float,
+    title: str,
+    pred_name: str = "prediction",
+) -> bytes:
     """Foot contacts over time: for each foot joint a ground-truth lane above a predicted lane."""
     gt, pred = np.asarray(gt, dtype=bool), np.asarray(pred, dtype=bool)
     fig = Figure(figsize=(12, 0.5 + 0.55 * len(labels)))
@@ -74,8 +87,9 @@ def contact_timeline_png(gt: np.ndarray, pred: np.ndarray, labels: Sequence[str]
     ticks, names = [], []
     for k, label in enumerate(labels):
         base = 2 * (len(labels) - 1 - k)
-        for lane, (mask, color, who) in enumerate(((pred[:, k], "#ff7f0e", pred_name),
-                                                   (gt[:, k], "#1f77b4", "ground truth"))):  # fmt: skip
+        for lane, (mask, color, who) in enumerate(
+            ((pred[:, k], "#ff7f0e", pred_name), (gt[:, k], "#1f77b4", "ground truth"))
+        ):
             y = base + lane
             spans = [(a / fps, n / fps) for a, n in _runs(mask)]
             ax.broken_barh(spans, (y + 0.1, 0.8), color=color)
@@ -90,8 +104,9 @@ def contact_timeline_png(gt: np.ndarray, pred: np.ndarray, labels: Sequence[str]
     return _png(fig)
 
 
-def metric_bars_png(rows: Mapping[str, Mapping[str, float]], metrics: Sequence[str],
-                    units: Mapping[str, str]) -> bytes:  # fmt: skip
+def metric_bars_png(
+    rows: Mapping[str, Mapping[str, float]], metrics: Sequence[str], units: Mapping[str, str]
+) -> bytes:
     """One small bar chart per metric, a bar per row (tracker or ground truth)."""
     fig = Figure(figsize=(3 * len(metrics), 3))
     names = list(rows)

@@ -6,16 +6,25 @@ from __future__ import annotations
 import base64
 import html
 import math
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
 from jlm_env.evaluation import plots
 from jlm_env.evaluation.harness import CONTACT_LABELS
-from jlm_env.evaluation.results import (ACKNOWLEDGEMENT, GROUND_TRUTH, ClipEvaluation, best_tracker, header_label,
-                                        inference_protocol, table_columns, table_rows)  # fmt: skip
+from jlm_env.evaluation.results import (
+    ACKNOWLEDGEMENT,
+    GROUND_TRUTH,
+    ClipEvaluation,
+    best_tracker,
+    header_label,
+    inference_protocol,
+    table_columns,
+    table_rows,
+)
 from jlm_env.io_utils import atomic_write_text
 
 #: Lower is better for these; higher for the rest of the table's columns (ContactF1).
@@ -75,7 +84,9 @@ def metrics_table(doc: Mapping[str, Any]) -> str:
         if not vals:
             continue
         target = gt.get(c, math.nan)
-        if math.isfinite(target):  # closest to what the capture itself scores (its own jitter, penetration...)
+        if math.isfinite(
+            target
+        ):  # closest to what the capture itself scores (its own jitter, penetration...)
             best[c] = min(vals, key=lambda v: abs(v - target))
         else:
             best[c] = max(vals) if c in HIGHER_IS_BETTER else min(vals)
@@ -86,9 +97,13 @@ def metrics_table(doc: Mapping[str, Any]) -> str:
         cells = []
         for c in cols:
             v = m.get(c)
-            cls = ' class="best"' if not is_gt and v is not None and best.get(c) == v and len(trackers) > 1 else ""
+            cls = (
+                ' class="best"'
+                if not is_gt and v is not None and best.get(c) == v and len(trackers) > 1
+                else ""
+            )
             cells.append(f"<td{cls}>{_cell(v)}</td>")
-        rows.append(f'<tr{" class=gt" if is_gt else ""}><td>{html.escape(label)}</td>{"".join(cells)}</tr>')
+        rows.append(f"<tr{' class=gt' if is_gt else ''}><td>{html.escape(label)}</td>{''.join(cells)}</tr>")
     return f'<table class="metrics"><tr><th>tracker</th>{head}</tr>{"".join(rows)}</table>'
 
 
@@ -102,11 +117,15 @@ def runtime_table(doc: Mapping[str, Any]) -> str:
         inf, phys = t.get("inference", 0.0), t.get("physics", 0.0)
         fps = f"{frames / inf:.1f}" if name != GROUND_TRUTH and inf > 0 else "-"
         label = "ground truth" if name == GROUND_TRUTH else name
-        rows.append(f"<tr><td>{html.escape(label)}</td><td>{inf:.1f}</td><td>{phys:.1f}</td><td>{fps}</td></tr>")
-    return ("<table><tr><th>tracker</th><th>inference (s)</th><th>physics replay (s)</th>"
-            f"<th>inference (frames/s)</th></tr>{''.join(rows)}</table>"
-            f"<p class='note'>{frames} scored frames; times of this run (a resumed run counts the clips it "
-            "read back with their original times).</p>")  # fmt: skip
+        rows.append(
+            f"<tr><td>{html.escape(label)}</td><td>{inf:.1f}</td><td>{phys:.1f}</td><td>{fps}</td></tr>"
+        )
+    return (
+        "<table><tr><th>tracker</th><th>inference (s)</th><th>physics replay (s)</th>"
+        f"<th>inference (frames/s)</th></tr>{''.join(rows)}</table>"
+        f"<p class='note'>{frames} scored frames; times of this run (a resumed run counts the clips it "
+        "read back with their original times).</p>"
+    )
 
 
 def _per_clip_table(evaluations: Mapping[str, list[ClipEvaluation]], metric: str = "MPJPE") -> str:
@@ -118,14 +137,18 @@ def _per_clip_table(evaluations: Mapping[str, list[ClipEvaluation]], metric: str
     for cid in clip_ids:
         frames = by[names[0]][cid].num_frames
         cells = "".join(f"<td>{_cell(by[n][cid].metrics.get(metric))}</td>" for n in names)
-        rows.append(f'<tr><td><a href="#clip-{html.escape(cid)}">{html.escape(cid)}</a></td><td>{frames}</td>{cells}</tr>')
+        link = f'<a href="#clip-{html.escape(cid)}">{html.escape(cid)}</a>'
+        rows.append(f"<tr><td>{link}</td><td>{frames}</td>{cells}</tr>")
     return f"<table><tr><th>clip</th><th>frames</th>{head}</tr>{''.join(rows)}</table>"
 
 
 def mean_per_joint_error(evaluations: Mapping[str, list[ClipEvaluation]]) -> dict[str, np.ndarray]:
     """Tracker -> (22,) per-joint error (cm), the unweighted mean over clips."""
-    return {n: np.mean([ev.per_joint_error for ev in evs], axis=0) for n, evs in evaluations.items()
-            if n != GROUND_TRUTH and evs}  # fmt: skip
+    return {
+        n: np.mean([ev.per_joint_error for ev in evs], axis=0)
+        for n, evs in evaluations.items()
+        if n != GROUND_TRUTH and evs
+    }
 
 
 def _video_html(videos: Sequence[ClipVideo]) -> str:
@@ -133,17 +156,28 @@ def _video_html(videos: Sequence[ClipVideo]) -> str:
         return '<p class="note">No videos (run with --videos K to render the K worst clips).</p>'
     items = []
     for v in videos:
-        media = f'<img alt="{html.escape(v.clip_id)} animation" src="{html.escape(v.gif)}" width="600">' if v.gif else ""
+        media = (
+            f'<img alt="{html.escape(v.clip_id)} animation" src="{html.escape(v.gif)}" width="600">'
+            if v.gif
+            else ""
+        )
         link = f' <a href="{html.escape(v.mp4)}">MP4</a>' if v.mp4 else ""
-        items.append(f"<figure>{media}<figcaption>{html.escape(v.clip_id)}: {html.escape(v.tracker)}, "
-                     f"MPJPE {v.mpjpe:.2f} cm{link}. Left the ground truth (green); right the prediction coloured "
-                     "by joint error with the AvatarJLM paper's code (grey at 0 to red at 1 m or more) over a "
-                     "translucent ghost of the ground truth; the clip's worst seconds.</figcaption></figure>")  # fmt: skip
+        items.append(
+            f"<figure>{media}<figcaption>{html.escape(v.clip_id)}: {html.escape(v.tracker)}, "
+            f"MPJPE {v.mpjpe:.2f} cm{link}. Left the ground truth (green); right the prediction coloured "
+            "by joint error with the AvatarJLM paper's code (grey at 0 to red at 1 m or more) over a "
+            "translucent ghost of the ground truth; the clip's worst seconds.</figcaption></figure>"
+        )
     return f'<div class="videos">{"".join(items)}</div>'
 
 
-def build_report(doc: Mapping[str, Any], evaluations: Mapping[str, list[ClipEvaluation]],
-                 videos: Sequence[ClipVideo] = (), fps: float = 60.0, title: str = "jlm-env evaluation") -> str:  # fmt: skip
+def build_report(
+    doc: Mapping[str, Any],
+    evaluations: Mapping[str, list[ClipEvaluation]],
+    videos: Sequence[ClipVideo] = (),
+    fps: float = 60.0,
+    title: str = "jlm-env evaluation",
+) -> str:
     """The report page as a string."""
     esc = html.escape
     best = best_tracker(doc)
@@ -153,21 +187,28 @@ def build_report(doc: Mapping[str, Any], evaluations: Mapping[str, list[ClipEval
     parts = [
         f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>{esc(title)}</title>"
         f"<style>{_CSS}</style></head><body>",
-        f"<h1>{esc(title)}: protocol {esc(doc['protocol'])}, split {esc(doc['split'])}, mode {esc(doc['mode'])}</h1>",
-        f"<p class='meta'>{max(doc.get('num_clips', {}).values(), default=0)} clips; created {esc(str(doc.get('created')))};"
-        f" commit {esc(str(doc.get('git_commit')))}; best tracker by MPJPE: <b>{esc(best or '-')}</b>.</p>",
-        "<h2>Summary</h2>", metrics_table(doc),
+        f"<h1>{esc(title)}: protocol {esc(doc['protocol'])}, split {esc(doc['split'])}, "
+        f"mode {esc(doc['mode'])}</h1>",
+        f"<p class='meta'>{max(doc.get('num_clips', {}).values(), default=0)} clips; "
+        f"created {esc(str(doc.get('created')))}; commit {esc(str(doc.get('git_commit')))}; "
+        f"best tracker by MPJPE: <b>{esc(best or '-')}</b>.</p>",
+        "<h2>Summary</h2>",
+        metrics_table(doc),
         f"<p class='note'>{esc(inference_protocol(doc))}</p>",
-    ]  # fmt: skip
+    ]
     for note in doc.get("notes", []):
         parts.append(f"<p class='note'>{esc(note)}</p>")
     if overview:
         parts.append(_img(plots.metric_bars_png(rows, overview, doc.get("units", {})), "metric overview"))
     per_joint = mean_per_joint_error(evaluations)
     if per_joint:
-        parts += ["<h2>Per-joint position error</h2>",
-                  _img(plots.per_joint_error_png(per_joint, "Per-joint position error, mean over clips"),
-                       "per-joint error")]  # fmt: skip
+        parts += [
+            "<h2>Per-joint position error</h2>",
+            _img(
+                plots.per_joint_error_png(per_joint, "Per-joint position error, mean over clips"),
+                "per-joint error",
+            ),
+        ]
     parts += ["<h2>Worst clips</h2>", _video_html(videos)]
     if doc.get("timings_s"):
         parts += ["<h2>Runtime</h2>", runtime_table(doc)]
@@ -182,16 +223,32 @@ def build_report(doc: Mapping[str, Any], evaluations: Mapping[str, list[ClipEval
             evb = by[contact_of][cid]
             parts += [
                 f"<h3 id='clip-{esc(cid)}'>{esc(cid)} ({ev0.num_frames} frames)</h3>",
-                _img(plots.error_over_time_png(series, fps, f"{cid}: error over time"), f"{cid} error over time"),
-                _img(plots.contact_timeline_png(evb.contact_array("gt"), evb.contact_array("pred"), CONTACT_LABELS,
-                                                fps, f"{cid}: foot contacts ({contact_of} vs ground truth)",
-                                                pred_name=contact_of), f"{cid} contacts"),
-            ]  # fmt: skip
+                _img(
+                    plots.error_over_time_png(series, fps, f"{cid}: error over time"),
+                    f"{cid} error over time",
+                ),
+                _img(
+                    plots.contact_timeline_png(
+                        evb.contact_array("gt"),
+                        evb.contact_array("pred"),
+                        CONTACT_LABELS,
+                        fps,
+                        f"{cid}: foot contacts ({contact_of} vs ground truth)",
+                        pred_name=contact_of,
+                    ),
+                    f"{cid} contacts",
+                ),
+            ]
     parts.append(f"<footer>{esc(ACKNOWLEDGEMENT)}</footer></body></html>")
     return "\n".join(parts)
 
 
-def write_report(root: Path, doc: Mapping[str, Any], evaluations: Mapping[str, list[ClipEvaluation]],
-                 videos: Sequence[ClipVideo] = (), fps: float = 60.0) -> Path:  # fmt: skip
+def write_report(
+    root: Path,
+    doc: Mapping[str, Any],
+    evaluations: Mapping[str, list[ClipEvaluation]],
+    videos: Sequence[ClipVideo] = (),
+    fps: float = 60.0,
+) -> Path:
     """Write ``root/report.html`` atomically."""
     return atomic_write_text(Path(root) / "report.html", build_report(doc, evaluations, videos, fps))

@@ -14,9 +14,10 @@ import io
 import json
 import math
 import re
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable, Mapping
+from typing import Any
 
 import numpy as np
 
@@ -25,13 +26,28 @@ from jlm_env.metrics.kinematic import UNITS as KINEMATIC_UNITS
 from jlm_env.metrics.kinematic import mean_over_sequences
 
 GROUND_TRUTH = "_ground_truth"
-ACKNOWLEDGEMENT = ("The data used in this project was obtained from mocap.cs.cmu.edu. "
-                   "The database was created with funding from NSF EIA-0196217.")  # fmt: skip
+ACKNOWLEDGEMENT = (
+    "The data used in this project was obtained from mocap.cs.cmu.edu. "
+    "The database was created with funding from NSF EIA-0196217."
+)
 #: Columns of the summary table, in order: the paper's, then our physical ones.
 TABLE_COLUMNS: tuple[str, ...] = (
-    "MPJRE", "MPJPE", "MPJVE", "Jitter", "H-PE", "U-PE", "L-PE", "Root-PE", "Ground", "Skate",
-    "Penetration", "Floating", "SkateRatio", "ContactF1", "Residual%BW",
-)  # fmt: skip
+    "MPJRE",
+    "MPJPE",
+    "MPJVE",
+    "Jitter",
+    "H-PE",
+    "U-PE",
+    "L-PE",
+    "Root-PE",
+    "Ground",
+    "Skate",
+    "Penetration",
+    "Floating",
+    "SkateRatio",
+    "ContactF1",
+    "Residual%BW",
+)
 
 
 def physical_units() -> dict[str, str]:
@@ -69,30 +85,37 @@ class ClipEvaluation:
 
     def to_json(self) -> dict[str, Any]:
         return {
-            "tracker": self.tracker, "clip_id": self.clip_id, "num_frames": self.num_frames,
-            "metrics": self.metrics, "timings": self.timings, "fingerprint": self.fingerprint,
+            "tracker": self.tracker,
+            "clip_id": self.clip_id,
+            "num_frames": self.num_frames,
+            "metrics": self.metrics,
+            "timings": self.timings,
+            "fingerprint": self.fingerprint,
             "per_joint_error": [round(float(v), 5) for v in self.per_joint_error],
             "per_frame_error": [round(float(v), 4) for v in self.per_frame_error],
-            "contacts_gt": self.contacts_gt, "contacts_pred": self.contacts_pred,
-        }  # fmt: skip
+            "contacts_gt": self.contacts_gt,
+            "contacts_pred": self.contacts_pred,
+        }
 
     @classmethod
-    def from_json(cls, d: dict[str, Any]) -> "ClipEvaluation":
+    def from_json(cls, d: dict[str, Any]) -> ClipEvaluation:
         return cls(
-            tracker=str(d["tracker"]), clip_id=str(d["clip_id"]), num_frames=int(d["num_frames"]),
+            tracker=str(d["tracker"]),
+            clip_id=str(d["clip_id"]),
+            num_frames=int(d["num_frames"]),
             metrics={k: float(v) for k, v in d["metrics"].items()},
             per_joint_error=[float(v) for v in d["per_joint_error"]],
             per_frame_error=[float(v) for v in d["per_frame_error"]],
-            contacts_gt=list(d["contacts_gt"]), contacts_pred=list(d["contacts_pred"]),
+            contacts_gt=list(d["contacts_gt"]),
+            contacts_pred=list(d["contacts_pred"]),
             timings={k: float(v) for k, v in d.get("timings", {}).items()},
             fingerprint=str(d.get("fingerprint", "")),
-        )  # fmt: skip
+        )
 
     def contact_array(self, which: str = "pred") -> np.ndarray:
         """(N, 4) bool contacts decoded from the stored strings ('pred' or 'gt')."""
         rows = self.contacts_pred if which == "pred" else self.contacts_gt
         return np.array([[c == "1" for c in r] for r in rows], dtype=bool).T
-
 
 
 class RunConfigMismatch(RuntimeError):
@@ -131,7 +154,8 @@ class RunFolder:
             if diff:
                 raise RunConfigMismatch(
                     f"{self.root} holds a different evaluation ({', '.join(f'{k}: {a!r} there, {b!r} now' for k, (a, b) in diff.items())}); "  # noqa: E501
-                    "use another --out folder")
+                    "use another --out folder"
+                )
         atomic_write_json(path, dict(config))
 
     # ------------------------------------------------------------------------------------ aggregates
@@ -147,16 +171,29 @@ def aggregate(evaluations: Iterable[ClipEvaluation]) -> dict[str, float]:
     return mean_over_sequences(ev.metrics for ev in evaluations)
 
 
-def metrics_document(evaluations: Mapping[str, list[ClipEvaluation]], *, protocol: str, split: str, mode: str,
-                     created: str, git_commit: str, extra: Mapping[str, Any] | None = None) -> dict[str, Any]:  # fmt: skip
+def metrics_document(
+    evaluations: Mapping[str, list[ClipEvaluation]],
+    *,
+    protocol: str,
+    split: str,
+    mode: str,
+    created: str,
+    git_commit: str,
+    extra: Mapping[str, Any] | None = None,
+) -> dict[str, Any]:
     """The metrics.json content; ``evaluations`` maps tracker name (and GROUND_TRUTH) to its clips."""
     trackers = {name: aggregate(evs) for name, evs in evaluations.items() if name != GROUND_TRUTH}
     doc: dict[str, Any] = {
-        "protocol": protocol, "split": split, "mode": mode, "created": created, "git_commit": git_commit,
-        "units": all_units(), "trackers": trackers,
+        "protocol": protocol,
+        "split": split,
+        "mode": mode,
+        "created": created,
+        "git_commit": git_commit,
+        "units": all_units(),
+        "trackers": trackers,
         "ground_truth": aggregate(evaluations.get(GROUND_TRUTH, [])),
         "num_clips": {name: len(evs) for name, evs in evaluations.items()},
-    }  # fmt: skip
+    }
     doc.update(extra or {})
     return doc
 
@@ -181,8 +218,11 @@ def per_clip_csv(evaluations: Mapping[str, list[ClipEvaluation]]) -> str:
     w.writerow(["tracker", "clip_id", "frames"] + metric_keys + [f"{k}_s" for k in timing_keys])
     for name, evs in evaluations.items():
         for ev in evs:
-            w.writerow([name, ev.clip_id, ev.num_frames] + [_fmt(ev.metrics.get(k)) for k in metric_keys]
-                       + [_fmt(ev.timings.get(k)) for k in timing_keys])  # fmt: skip
+            w.writerow(
+                [name, ev.clip_id, ev.num_frames]
+                + [_fmt(ev.metrics.get(k)) for k in metric_keys]
+                + [_fmt(ev.timings.get(k)) for k in timing_keys]
+            )
     return buf.getvalue()
 
 
@@ -217,14 +257,18 @@ def header_label(column: str, units: Mapping[str, str]) -> str:
 
 def inference_protocol(doc: Mapping[str, Any]) -> str:
     """One sentence on how the numbers were produced (streaming and offline results do not compare)."""
-    how = ("streaming: `tracker.act` once per frame through the SparseBodyTrack-v0 environment"
-           if doc["mode"] == "streaming" else
-           "batched: one `tracker.predict` call per clip, with the same causal numbers as streaming")  # fmt: skip
-    return (f"Inference: causal, each frame predicted from itself and earlier frames only ({how}). Global "
-            "placement by head alignment (the predicted head is put on the tracked head), each clip's own "
-            "skeleton; metrics per clip over frames 1..T-1 at 60 fps, then the unweighted mean over clips. "
-            "The ground-truth row scores the capture against itself: zero kinematic error, its own jitter "
-            "and physics.")  # fmt: skip
+    how = (
+        "streaming: `tracker.act` once per frame through the SparseBodyTrack-v0 environment"
+        if doc["mode"] == "streaming"
+        else "batched: one `tracker.predict` call per clip, with the same causal numbers as streaming"
+    )
+    return (
+        f"Inference: causal, each frame predicted from itself and earlier frames only ({how}). Global "
+        "placement by head alignment (the predicted head is put on the tracked head), each clip's own "
+        "skeleton; metrics per clip over frames 1..T-1 at 60 fps, then the unweighted mean over clips. "
+        "The ground-truth row scores the capture against itself: zero kinematic error, its own jitter "
+        "and physics."
+    )
 
 
 def summary_markdown(doc: Mapping[str, Any]) -> str:

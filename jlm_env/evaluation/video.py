@@ -8,8 +8,9 @@ from __future__ import annotations
 
 import os
 import tempfile
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
-from typing import Any, Callable, Iterable, Iterator
+from typing import Any
 
 import imageio.v2 as imageio
 import numpy as np
@@ -30,9 +31,11 @@ def worst_window(per_frame_error: np.ndarray, length: int) -> slice:
 def _motion_arrays(motion: Any, what: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(root translation (N, 3), local rotations (N, 22, 3, 3), joint positions (N, 22, 3)) of a motion."""
     if not all(hasattr(motion, a) for a in ("root_translation", "local_rotations", "joint_positions")):
-        raise TypeError(f"{what} must be a motion with root_translation, local_rotations and joint_positions "
-                        "(a MotionClip or a harness.PlacedMotion): the humanoid is posed by joint rotations, "
-                        f"got {type(motion).__name__}")  # fmt: skip
+        raise TypeError(
+            f"{what} must be a motion with root_translation, local_rotations and joint_positions "
+            "(a MotionClip or a harness.PlacedMotion): the humanoid is posed by joint rotations, "
+            f"got {type(motion).__name__}"
+        )
     trans = np.asarray(motion.root_translation, dtype=np.float64)
     local = np.asarray(motion.local_rotations, dtype=np.float64)
     pos = np.asarray(motion.joint_positions, dtype=np.float64)
@@ -68,10 +71,19 @@ def _label(img: np.ndarray, lines: list[str], colorbar: bool = False) -> np.ndar
     return np.asarray(im)
 
 
-def comparison_frames(gt: Any, pred: Any, floor: float, fps: float, *, out_fps: float = 20.0,
-                      max_seconds: float = 6.0, size: int = 320, title: str = "",
-                      pred_name: str = "prediction",
-                      offsets: np.ndarray | None = None) -> Iterator[np.ndarray]:  # fmt: skip
+def comparison_frames(
+    gt: Any,
+    pred: Any,
+    floor: float,
+    fps: float,
+    *,
+    out_fps: float = 20.0,
+    max_seconds: float = 6.0,
+    size: int = 320,
+    title: str = "",
+    pred_name: str = "prediction",
+    offsets: np.ndarray | None = None,
+) -> Iterator[np.ndarray]:
     """(H, 2H, 3) frames over the worst ``max_seconds`` of the clip at about ``out_fps``: the ground truth
     (left, alone) and the prediction (right, coloured by per-joint error, the ground truth as a ghost).
 
@@ -134,8 +146,15 @@ def write_mp4(path: str | os.PathLike, frames: Iterable[np.ndarray], fps: float)
     """H.264 MP4 (yuv420p, plays in browsers) of uint8 RGB frames whose sides are multiples of 16."""
 
     def write(tmp: Path) -> None:
-        with imageio.get_writer(tmp, format="FFMPEG", fps=fps, codec="libx264", pixelformat="yuv420p",
-                                quality=7, macro_block_size=16) as w:  # fmt: skip
+        with imageio.get_writer(
+            tmp,
+            format="FFMPEG",
+            fps=fps,
+            codec="libx264",
+            pixelformat="yuv420p",
+            quality=7,
+            macro_block_size=16,
+        ) as w:
             for f in frames:
                 w.append_data(f)
 
@@ -147,18 +166,41 @@ def write_gif(path: str | os.PathLike, frames: Iterable[np.ndarray], fps: float,
     small = [np.ascontiguousarray(f[::scale, ::scale]) for f in frames]
     if not small:
         raise ValueError(f"{path}: no frames to write")
-    return _atomic_video(Path(path), lambda tmp: imageio.mimsave(tmp, small, format="GIF",
-                                                                 duration=1000.0 / fps, loop=0))  # fmt: skip
+    return _atomic_video(
+        Path(path), lambda tmp: imageio.mimsave(tmp, small, format="GIF", duration=1000.0 / fps, loop=0)
+    )
 
 
-def render_comparison(gt: Any, pred: Any, floor: float, fps: float, mp4: str | os.PathLike | None,
-                      gif: str | os.PathLike | None = None, out_fps: float = 20.0, max_seconds: float = 6.0,
-                      title: str = "", pred_name: str = "prediction", size: int = 320,
-                      offsets: np.ndarray | None = None) -> list[Path]:  # fmt: skip
+def render_comparison(
+    gt: Any,
+    pred: Any,
+    floor: float,
+    fps: float,
+    mp4: str | os.PathLike | None,
+    gif: str | os.PathLike | None = None,
+    out_fps: float = 20.0,
+    max_seconds: float = 6.0,
+    title: str = "",
+    pred_name: str = "prediction",
+    size: int = 320,
+    offsets: np.ndarray | None = None,
+) -> list[Path]:
     """Render once (see :func:`comparison_frames`: ``gt`` and ``pred`` are motions), write the MP4 and/or
     the GIF; returns the paths written."""
-    frames = list(comparison_frames(gt, pred, floor, fps, out_fps=out_fps, max_seconds=max_seconds, size=size,
-                                    title=title, pred_name=pred_name, offsets=offsets))  # fmt: skip
+    frames = list(
+        comparison_frames(
+            gt,
+            pred,
+            floor,
+            fps,
+            out_fps=out_fps,
+            max_seconds=max_seconds,
+            size=size,
+            title=title,
+            pred_name=pred_name,
+            offsets=offsets,
+        )
+    )
     rate = fps / max(1, int(round(fps / out_fps)))
     written = []
     if mp4 is not None:

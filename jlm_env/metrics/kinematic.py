@@ -7,12 +7,12 @@ sequence over all frames; a protocol's figure is the unweighted mean over sequen
 
 from __future__ import annotations
 
-from typing import Iterable, Mapping
+from collections.abc import Iterable, Mapping
 
 import numpy as np
 
 from jlm_env.rotations import matrix_to_axis_angle
-from jlm_env.skeleton import (AGROL_LOWER, AGROL_UPPER, HANDS, JLM_LOWER, JLM_UPPER, ROOT)  # fmt: skip
+from jlm_env.skeleton import AGROL_LOWER, AGROL_UPPER, HANDS, JLM_LOWER, JLM_UPPER, ROOT
 
 CM = 100.0
 #: Joints of the Skate metric, in the reference order (left ankle, left toe, right ankle, right toe).
@@ -23,9 +23,17 @@ JOINT_SETS: dict[str, tuple[tuple[int, ...], tuple[int, ...]]] = {
 }
 #: Units of every metric this module returns.
 UNITS: dict[str, str] = {
-    "MPJRE": "deg", "MPJPE": "cm", "MPJVE": "cm/s", "Jitter": "10^2 m/s^3", "H-PE": "cm", "U-PE": "cm",
-    "L-PE": "cm", "Root-PE": "cm", "Ground": "cm", "Skate": "cm/frame",
-}  # fmt: skip
+    "MPJRE": "deg",
+    "MPJPE": "cm",
+    "MPJVE": "cm/s",
+    "Jitter": "10^2 m/s^3",
+    "H-PE": "cm",
+    "U-PE": "cm",
+    "L-PE": "cm",
+    "Root-PE": "cm",
+    "Ground": "cm",
+    "Skate": "cm/frame",
+}
 
 
 def mpjre(pred_local: np.ndarray, gt_local: np.ndarray, wrap: bool = False) -> float:
@@ -89,9 +97,15 @@ def skate(pred: np.ndarray, gt: np.ndarray, threshold: float = 0.01) -> float:
 
 
 def kinematic_metrics(
-    pred_pos: np.ndarray, gt_pos: np.ndarray, pred_local: np.ndarray, gt_local: np.ndarray,
-    floor: float, fps: float = 60.0, joint_sets: str = "jlm", wrap_mpjre: bool = False,
-) -> dict[str, float]:  # fmt: skip
+    pred_pos: np.ndarray,
+    gt_pos: np.ndarray,
+    pred_local: np.ndarray,
+    gt_local: np.ndarray,
+    floor: float,
+    fps: float = 60.0,
+    joint_sets: str = "jlm",
+    wrap_mpjre: bool = False,
+) -> dict[str, float]:
     """All section-6 metrics of one sequence. ``joint_sets`` picks the upper/lower split: 'jlm' (the
     AvatarJLM sets, default) or 'agrol' (root in the lower body)."""
     if pred_pos.shape != gt_pos.shape:

@@ -22,11 +22,20 @@ RESIDUAL_THRESHOLD = 0.10  # fraction of body weight
 FOOT_OF_GEOM: tuple[int, ...] = (0, 0, 1, 1)
 
 UNITS: dict[str, str] = {
-    "Penetration": "cm", "Penetration-p95": "cm", "Penetration>5mm%": "%", "Floating": "cm",
-    "FootSkate": "cm/frame", "SkateRatio": "fraction", "ContactPrecision": "fraction",
-    "ContactRecall": "fraction", "ContactF1": "fraction", "Residual": "N", "Residual%BW": "%",
-    "Residual%BW-p95": "%", "Residual>10%BW%": "%",
-}  # fmt: skip
+    "Penetration": "cm",
+    "Penetration-p95": "cm",
+    "Penetration>5mm%": "%",
+    "Floating": "cm",
+    "FootSkate": "cm/frame",
+    "SkateRatio": "fraction",
+    "ContactPrecision": "fraction",
+    "ContactRecall": "fraction",
+    "ContactF1": "fraction",
+    "Residual": "N",
+    "Residual%BW": "%",
+    "Residual%BW-p95": "%",
+    "Residual>10%BW%": "%",
+}
 
 
 class ReplayArrays(Protocol):
@@ -61,8 +70,8 @@ def penetration(
 
 
 def floating(lowest_height: np.ndarray, gt_contact: np.ndarray) -> float:
-    """Mean height (cm) of the lowest geom above the floor over frames where the ground truth touches the floor
-    (``gt_contact`` (T,) or (T, feet): any foot); NaN when the ground truth never does."""
+    """Mean height (cm) of the lowest geom above the floor over frames where the ground truth touches the
+    floor (``gt_contact`` (T,) or (T, feet): any foot); NaN when the ground truth never does."""
     mask = np.asarray(gt_contact, dtype=bool)
     mask = mask.any(axis=1) if mask.ndim == 2 else mask
     if not mask.any():
@@ -111,8 +120,13 @@ def foot_skate(
     return float(disp[mask].mean() * CM) if mask.any() else float("nan")
 
 
-def skate_ratio(foot_geom_height: np.ndarray, foot_geom_xy: np.ndarray, fps: float,
-                height: float = SKATE_HEIGHT, speed: float = SKATE_SPEED) -> float:  # fmt: skip
+def skate_ratio(
+    foot_geom_height: np.ndarray,
+    foot_geom_xy: np.ndarray,
+    fps: float,
+    height: float = SKATE_HEIGHT,
+    speed: float = SKATE_SPEED,
+) -> float:
     """Fraction of foot-frames below ``height`` whose touching geom moves horizontally faster than ``speed``
     (m/s), over the foot-frames below ``height``; NaN when no foot comes that low."""
     h, disp = _lowest_geom_motion(foot_geom_height, foot_geom_xy)
@@ -135,8 +149,9 @@ def contact_scores(pred_contact: np.ndarray, gt_contact: np.ndarray) -> tuple[fl
     return float(precision), float(recall), float(f1)
 
 
-def residual_summary(residual_force: np.ndarray, body_weight: float,
-                     threshold: float = RESIDUAL_THRESHOLD) -> tuple[float, float, float, float]:  # fmt: skip
+def residual_summary(
+    residual_force: np.ndarray, body_weight: float, threshold: float = RESIDUAL_THRESHOLD
+) -> tuple[float, float, float, float]:
     """(mean N, mean % body weight, 95th percentile % BW, % of frames above ``threshold`` BW) over the frames
     where the residual is defined (NaN frames skipped)."""
     r = np.asarray(residual_force, dtype=np.float64)
@@ -152,16 +167,24 @@ def residual_summary(residual_force: np.ndarray, body_weight: float,
     )
 
 
-def physical_metrics(pred: ReplayArrays, gt: ReplayArrays, fps: float | None = None,
-                     contact_height: float = CONTACT_HEIGHT, penetration_threshold: float = PENETRATION_THRESHOLD,
-                     skate_height: float = SKATE_HEIGHT, skate_speed: float = SKATE_SPEED,
-                     residual_threshold: float = RESIDUAL_THRESHOLD) -> dict[str, float]:  # fmt: skip
+def physical_metrics(
+    pred: ReplayArrays,
+    gt: ReplayArrays,
+    fps: float | None = None,
+    contact_height: float = CONTACT_HEIGHT,
+    penetration_threshold: float = PENETRATION_THRESHOLD,
+    skate_height: float = SKATE_HEIGHT,
+    skate_speed: float = SKATE_SPEED,
+    residual_threshold: float = RESIDUAL_THRESHOLD,
+) -> dict[str, float]:
     """All physical metrics of one sequence (keys of :data:`UNITS`). ``gt`` supplies the contact labels;
     ``physical_metrics(gt, gt)`` gives the ground truth's own figures. ``fps`` defaults to ``pred.fps``.
     Residual keys are NaN when ``pred`` was replayed without the residual."""
     if pred.lowest_height.shape != gt.lowest_height.shape:
-        raise ValueError(f"prediction has {pred.lowest_height.shape[0]} frames, ground truth "
-                         f"{gt.lowest_height.shape[0]}: replay the same frames")  # fmt: skip
+        raise ValueError(
+            f"prediction has {pred.lowest_height.shape[0]} frames, ground truth "
+            f"{gt.lowest_height.shape[0]}: replay the same frames"
+        )
     fps = float(pred.fps if fps is None else fps)
     pen_mean, pen_p95, pen_pct = penetration(pred.lowest_height, penetration_threshold)
     gt_contact = foot_contact(gt.foot_height, contact_height)
@@ -171,10 +194,17 @@ def physical_metrics(pred: ReplayArrays, gt: ReplayArrays, fps: float | None = N
     else:
         res = residual_summary(pred.residual_force, pred.body_weight, residual_threshold)
     return {
-        "Penetration": pen_mean, "Penetration-p95": pen_p95, "Penetration>5mm%": pen_pct,
+        "Penetration": pen_mean,
+        "Penetration-p95": pen_p95,
+        "Penetration>5mm%": pen_pct,
         "Floating": floating(pred.lowest_height, gt_contact),
         "FootSkate": foot_skate(pred.foot_geom_height, pred.foot_geom_xy, contact_height),
         "SkateRatio": skate_ratio(pred.foot_geom_height, pred.foot_geom_xy, fps, skate_height, skate_speed),
-        "ContactPrecision": precision, "ContactRecall": recall, "ContactF1": f1,
-        "Residual": res[0], "Residual%BW": res[1], "Residual%BW-p95": res[2], "Residual>10%BW%": res[3],
-    }  # fmt: skip
+        "ContactPrecision": precision,
+        "ContactRecall": recall,
+        "ContactF1": f1,
+        "Residual": res[0],
+        "Residual%BW": res[1],
+        "Residual%BW-p95": res[2],
+        "Residual>10%BW%": res[3],
+    }

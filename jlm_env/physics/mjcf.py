@@ -44,10 +44,14 @@ OFFSCREEN = (1920, 1080)
 HAND_GEOMS: dict[int, tuple[str, int]] = {22: ("L_Hand", 20), 23: ("R_Hand", 21)}
 #: Sites: name -> (body, which point: "origin", or heel/toe of the body's box).
 SITES: dict[str, tuple[str, str]] = {
-    "head": ("Head", "origin"), "left_wrist": ("L_Wrist", "origin"), "right_wrist": ("R_Wrist", "origin"),
-    "left_heel": ("L_Ankle", "heel"), "right_heel": ("R_Ankle", "heel"),
-    "left_toe": ("L_Foot", "toe"), "right_toe": ("R_Foot", "toe"),
-}  # fmt: skip
+    "head": ("Head", "origin"),
+    "left_wrist": ("L_Wrist", "origin"),
+    "right_wrist": ("R_Wrist", "origin"),
+    "left_heel": ("L_Ankle", "heel"),
+    "right_heel": ("R_Ankle", "heel"),
+    "left_toe": ("L_Foot", "toe"),
+    "right_toe": ("R_Foot", "toe"),
+}
 DEFAULT_PATH = Path(__file__).resolve().parents[2] / "assets" / "smpl_humanoid.xml"
 _PRECISION = 6
 
@@ -113,12 +117,31 @@ def build_model(total_mass: float = TOTAL_MASS, density_scale: float = 1.0) -> m
     root.visual.headlight.specular = [0.1, 0.1, 0.1]
     root.visual.map.znear = 0.01
 
-    root.asset.add("texture", name="sky", type="skybox", builtin="gradient", rgb1=[0.62, 0.74, 0.86],
-                   rgb2=[0.12, 0.16, 0.22], width=512, height=3072)  # fmt: skip
-    root.asset.add("texture", name="checker", type="2d", builtin="checker", rgb1=[0.28, 0.32, 0.36],
-                   rgb2=[0.18, 0.21, 0.24], mark="edge", markrgb=[0.5, 0.55, 0.6], width=512, height=512)  # fmt: skip
-    root.asset.add("material", name="floor", texture="checker", texrepeat=[1, 1], texuniform=True,
-                   reflectance=0.15)  # fmt: skip
+    root.asset.add(
+        "texture",
+        name="sky",
+        type="skybox",
+        builtin="gradient",
+        rgb1=[0.62, 0.74, 0.86],
+        rgb2=[0.12, 0.16, 0.22],
+        width=512,
+        height=3072,
+    )
+    root.asset.add(
+        "texture",
+        name="checker",
+        type="2d",
+        builtin="checker",
+        rgb1=[0.28, 0.32, 0.36],
+        rgb2=[0.18, 0.21, 0.24],
+        mark="edge",
+        markrgb=[0.5, 0.55, 0.6],
+        width=512,
+        height=512,
+    )
+    root.asset.add(
+        "material", name="floor", texture="checker", texrepeat=[1, 1], texuniform=True, reflectance=0.15
+    )
     root.asset.add("material", name="skin", rgba=[0.82, 0.62, 0.48, 1.0], specular=0.3, shininess=0.4)
     root.asset.add("material", name="limb", rgba=[0.36, 0.55, 0.78, 1.0], specular=0.3, shininess=0.4)
     root.asset.add("material", name="site", rgba=[0.95, 0.3, 0.2, 1.0])
@@ -134,17 +157,35 @@ def build_model(total_mass: float = TOTAL_MASS, density_scale: float = 1.0) -> m
     root.default.site.material = "site"
 
     wb = root.worldbody
-    wb.add("light", name="sun", directional=True, pos=[0, 0, 4], dir=[0.3, 0.4, -1], diffuse=[0.7, 0.7, 0.7],
-           specular=[0.2, 0.2, 0.2], castshadow=True)  # fmt: skip
-    wb.add("geom", name="floor", type="plane", size=[30, 30, 0.1], material="floor", contype=0,
-           conaffinity=1, margin=0.0, gap=FLOOR_GAP)  # fmt: skip
+    wb.add(
+        "light",
+        name="sun",
+        directional=True,
+        pos=[0, 0, 4],
+        dir=[0.3, 0.4, -1],
+        diffuse=[0.7, 0.7, 0.7],
+        specular=[0.2, 0.2, 0.2],
+        castshadow=True,
+    )
+    wb.add(
+        "geom",
+        name="floor",
+        type="plane",
+        size=[30, 30, 0.1],
+        material="floor",
+        contype=0,
+        conaffinity=1,
+        margin=0.0,
+        gap=FLOOR_GAP,
+    )
 
     bodies: list[mjcf.Element] = []
     for j in range(NUM_JOINTS):
         name = JOINT_NAMES[j]
         if j == 0:
-            body = wb.add("body", name=name, pos=_r([0, 0, stand_height], 4),
-                          quat=_r(matrix_to_quat(Y_UP_TO_Z_UP), 6))  # fmt: skip
+            body = wb.add(
+                "body", name=name, pos=_r([0, 0, stand_height], 4), quat=_r(matrix_to_quat(Y_UP_TO_Z_UP), 6)
+            )
             body.add("freejoint", name="root")
         else:
             body = bodies[PARENTS[j]].add("body", name=name, pos=_r(offsets[j], 4))
@@ -152,8 +193,13 @@ def build_model(total_mass: float = TOTAL_MASS, density_scale: float = 1.0) -> m
         bodies.append(body)
         for s in shapes[j]:
             skin = j in (0, 15, 20, 21)  # pelvis, head and hands in skin colour, limbs and trunk in blue
-            kw = {"name": s["name"], "type": s["type"], "size": _r(s["size"], 4),
-                  "density": round(s["density"] * density_scale, 3), "material": "skin" if skin else "limb"}  # fmt: skip
+            kw = {
+                "name": s["name"],
+                "type": s["type"],
+                "size": _r(s["size"], 4),
+                "density": round(s["density"] * density_scale, 3),
+                "material": "skin" if skin else "limb",
+            }
             if "fromto" in s:
                 kw["fromto"] = _r(s["fromto"], 4)
             else:
@@ -171,15 +217,24 @@ def build_model(total_mass: float = TOTAL_MASS, density_scale: float = 1.0) -> m
     # Tracking camera: three-quarter front view in the pelvis rest frame (x left, y up, z forward); "trackcom"
     # keeps this offset from the body's centre of mass in world axes.
     eye, target = np.array([-1.6, 0.35, 2.8]), np.array([0.0, 0.0, 0.0])
-    bodies[0].add("camera", name="track", mode="trackcom", pos=_r(eye, 4),
-                  xyaxes=_look_at(eye, target, np.array([0.0, 1.0, 0.0])), fovy=45)  # fmt: skip
+    bodies[0].add(
+        "camera",
+        name="track",
+        mode="trackcom",
+        pos=_r(eye, 4),
+        xyaxes=_look_at(eye, target, np.array([0.0, 1.0, 0.0])),
+        fovy=45,
+    )
     wb.add("camera", name="side", mode="targetbody", target="Pelvis", pos=[0, -4, 1.3])
     return root
 
 
 def to_xml(model: mjcf.RootElement) -> str:
     """The XML text written to the asset file."""
-    header = "<!-- Generated by `python -m jlm_env.physics.mjcf` from jlm_env/skeleton_tables.py. Do not edit. -->\n"
+    header = (
+        "<!-- Generated by `python -m jlm_env.physics.mjcf` from jlm_env/skeleton_tables.py. "
+        "Do not edit. -->\n"
+    )
     return header + model.to_xml_string(precision=_PRECISION, zero_threshold=1e-9)
 
 
@@ -202,8 +257,10 @@ def main(argv: list[str] | None = None) -> int:
         return 0 if ok else 1
     atomic_write_text(args.out, text)
     model = mujoco.MjModel.from_xml_path(os.fspath(args.out))
-    print(f"wrote {args.out}: {model.nbody - 1} bodies, {model.ngeom} geoms, nq {model.nq}, "
-          f"mass {model.body_mass.sum():.2f} kg")  # fmt: skip
+    print(
+        f"wrote {args.out}: {model.nbody - 1} bodies, {model.ngeom} geoms, nq {model.nq}, "
+        f"mass {model.body_mass.sum():.2f} kg"
+    )
     return 0
 
 

@@ -1,11 +1,11 @@
 """Kinematic replay of a pose sequence on the MuJoCo SMPL humanoid: where the body meets the floor.
 
-No simulation: each frame sets ``qpos`` from the pose and runs ``mj_kinematics`` + ``mj_collision``. Geom bottom
-heights are computed analytically (exact for capsules, boxes and spheres) from ``geom_xpos``/``geom_xmat`` in
-numpy over all frames at once; ``mj_collision`` gives the floor contact lists (pairs within the floor gap,
-5 cm, with signed distance). The clip's floor is handled by shifting the body down by ``floor_height`` so the
-model's floor stays at z = 0; every height here is relative to the floor. Metric arithmetic lives in
-:mod:`jlm_env.metrics.physical`; this module only measures.
+No simulation: each frame sets ``qpos`` from the pose and runs ``mj_kinematics`` + ``mj_collision``. Geom
+bottom heights are computed analytically (exact for capsules, boxes and spheres) from
+``geom_xpos``/``geom_xmat`` in numpy over all frames at once; ``mj_collision`` gives the floor contact lists
+(pairs within the floor gap, 5 cm, with signed distance). The clip's floor is handled by shifting the body
+down by ``floor_height`` so the model's floor stays at z = 0; every height here is relative to the floor.
+Metric arithmetic lives in :mod:`jlm_env.metrics.physical`; this module only measures.
 """
 
 from __future__ import annotations
@@ -40,14 +40,18 @@ def matrices_to_quats(R: np.ndarray) -> np.ndarray:
     m10, m11, m12 = R[..., 1, 0], R[..., 1, 1], R[..., 1, 2]
     m20, m21, m22 = R[..., 2, 0], R[..., 2, 1], R[..., 2, 2]
     # Four candidate solutions, each stable when its leading component is the largest.
-    cand = np.stack([
-        np.stack([1 + m00 + m11 + m22, m21 - m12, m02 - m20, m10 - m01], axis=-1),
-        np.stack([m21 - m12, 1 + m00 - m11 - m22, m01 + m10, m02 + m20], axis=-1),
-        np.stack([m02 - m20, m01 + m10, 1 - m00 + m11 - m22, m12 + m21], axis=-1),
-        np.stack([m10 - m01, m02 + m20, m12 + m21, 1 - m00 - m11 + m22], axis=-1),
-    ], axis=-2)  # fmt: skip
-    best = np.argmax(np.stack([cand[..., 0, 0], cand[..., 1, 1], cand[..., 2, 2], cand[..., 3, 3]], axis=-1),
-                     axis=-1)  # fmt: skip
+    cand = np.stack(
+        [
+            np.stack([1 + m00 + m11 + m22, m21 - m12, m02 - m20, m10 - m01], axis=-1),
+            np.stack([m21 - m12, 1 + m00 - m11 - m22, m01 + m10, m02 + m20], axis=-1),
+            np.stack([m02 - m20, m01 + m10, 1 - m00 + m11 - m22, m12 + m21], axis=-1),
+            np.stack([m10 - m01, m02 + m20, m12 + m21, 1 - m00 - m11 + m22], axis=-1),
+        ],
+        axis=-2,
+    )
+    best = np.argmax(
+        np.stack([cand[..., 0, 0], cand[..., 1, 1], cand[..., 2, 2], cand[..., 3, 3]], axis=-1), axis=-1
+    )
     q = np.take_along_axis(cand, best[..., None, None], axis=-2)[..., 0, :]
     q /= np.linalg.norm(q, axis=-1, keepdims=True)
     return np.where(q[..., :1] < 0, -q, q)
@@ -232,8 +236,9 @@ class Replayer:
         self._refresh_shapes()
 
     # -------------------------------------------------------------------------------------------- qpos
-    def qpos_from_pose(self, root_translation: np.ndarray, local_rotations: np.ndarray,
-                       floor_height: float = 0.0) -> np.ndarray:  # fmt: skip
+    def qpos_from_pose(
+        self, root_translation: np.ndarray, local_rotations: np.ndarray, floor_height: float = 0.0
+    ) -> np.ndarray:
         """(T, nq) qpos of a pose sequence (vectorised); the body is shifted down by ``floor_height``."""
         trans = np.asarray(root_translation, dtype=np.float64)
         rot = np.asarray(local_rotations, dtype=np.float64)
@@ -258,8 +263,8 @@ class Replayer:
 
     # ------------------------------------------------------------------------------------------ replay
     def _refresh_shapes(self) -> None:
-        """Per-geom extents for the analytic bottoms: lowest z = centre z - sum_i |R[2, i]| ext_i - radius, with
-        ext = half sizes (box), (0, 0, half-length) (capsule), 0 (sphere); exact for all three."""
+        """Per-geom extents for the analytic bottoms: lowest z = centre z - sum_i |R[2, i]| ext_i - radius,
+        with ext = half sizes (box), (0, 0, half-length) (capsule), 0 (sphere); exact for all three."""
         m = self.model
         size = m.geom_size[self.geom_ids]
         types = m.geom_type[self.geom_ids]
@@ -277,33 +282,36 @@ class Replayer:
     _bottoms = geom_bottoms  # (older name, used by jlm_env.envs.step_physics)
 
     def support_points(self, xpos: np.ndarray, xmat: np.ndarray) -> np.ndarray:
-        """(..., K, 3) geom bottom points that can carry contact: the 8 corners of each box, the bottom of each
-        capsule end cap and of each sphere (world, floor at z = 0)."""
+        """(..., K, 3) geom bottom points that can carry contact: the 8 corners of each box, the bottom of
+        each capsule end cap and of each sphere (world, floor at z = 0)."""
         size = self.model.geom_size[self.geom_ids]
         lead = xpos.shape[:-2]
         R = xmat.reshape(lead + (-1, 3, 3))
         down = np.array([0.0, 0.0, 1.0])
         b, c, s = self._boxes, self._caps, self._spheres
-        corners = xpos[..., b, None, :] + np.einsum("...gij,gkj->...gki", R[..., b, :, :],
-                                                     _BOX_CORNERS[None] * size[b, None, :])  # fmt: skip
+        corners = xpos[..., b, None, :] + np.einsum(
+            "...gij,gkj->...gki", R[..., b, :, :], _BOX_CORNERS[None] * size[b, None, :]
+        )
         axis = R[..., c, :, :][..., 2] * size[c, 1, None]
         caps = (
             np.stack([xpos[..., c, :] + axis, xpos[..., c, :] - axis], axis=-2)
             - size[c, 0, None, None] * down
         )
         sph = (xpos[..., s, :] - size[s, 0, None] * down)[..., None, :]
-        flat = lambda a: a.reshape(lead + (-1, 3))
-        return np.concatenate([flat(corners), flat(caps), flat(sph)], axis=-2)
+        return np.concatenate([a.reshape(lead + (-1, 3)) for a in (corners, caps, sph)], axis=-2)
 
-    def frame(self, root_translation: np.ndarray, local_rotations: np.ndarray,
-              floor_height: float = 0.0) -> FrameResult:  # fmt: skip
+    def frame(
+        self, root_translation: np.ndarray, local_rotations: np.ndarray, floor_height: float = 0.0
+    ) -> FrameResult:
         """One frame (the environment's per-step check). Same numbers as one frame of :meth:`replay`, with
         per-call overheads kept small (``mju_mat2Quat`` per joint instead of batched numpy)."""
         trans = np.asarray(root_translation, dtype=np.float64)
         rot = np.asarray(local_rotations, dtype=np.float64)
         if trans.shape != (3,) or rot.shape != (NUM_JOINTS, 3, 3):
-            raise ValueError(f"frame needs root_translation (3,) and local_rotations (22, 3, 3), got "
-                             f"{trans.shape} and {rot.shape}")  # fmt: skip
+            raise ValueError(
+                f"frame needs root_translation (3,) and local_rotations (22, 3, 3), got "
+                f"{trans.shape} and {rot.shape}"
+            )
         if not (np.isfinite(trans).all() and np.isfinite(rot).all()):
             raise ValueError("frame: pose has NaN/inf")
         m, d = self.model, self.data
@@ -323,11 +331,17 @@ class Replayer:
         site = d.site_xpos.copy()
         site[:, 2] += float(floor_height)
         return FrameResult(
-            lowest_height=float(bottom[low]), lowest_geom=self.geom_names[low],
-            foot_height=np.array([min(fg[0], fg[1]), min(fg[2], fg[3])]), foot_geom_height=fg,
-            foot_geom_xy=xpos[self.foot_cols, :2].copy(), geom_bottom=bottom,
-            contact_geom=geom, contact_dist=dist, contact_pos=pos,
-            site_xpos=dict(zip(self.site_names, site)))  # fmt: skip
+            lowest_height=float(bottom[low]),
+            lowest_geom=self.geom_names[low],
+            foot_height=np.array([min(fg[0], fg[1]), min(fg[2], fg[3])]),
+            foot_geom_height=fg,
+            foot_geom_xy=xpos[self.foot_cols, :2].copy(),
+            geom_bottom=bottom,
+            contact_geom=geom,
+            contact_dist=dist,
+            contact_pos=pos,
+            site_xpos=dict(zip(self.site_names, site, strict=True)),
+        )
 
     def _read_contacts(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Floor contacts of the current ``data`` as (geom column, signed distance, position)."""
@@ -340,8 +354,9 @@ class Replayer:
         other = g[:, 0] + g[:, 1] - self.floor_geom
         return self._geom_col[other[keep]], dist[keep], con.pos[keep]
 
-    def _floor_contacts(self, counts: np.ndarray, geoms: list, dists: list,
-                        poss: list) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+    def _floor_contacts(
+        self, counts: np.ndarray, geoms: list, dists: list, poss: list
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Raw per-frame contact buffers -> floor contacts within the gap: (frame, geom column, dist, pos)."""
         if not geoms:
             return np.zeros(0, dtype=int), np.zeros(0, dtype=int), np.zeros(0), np.zeros((0, 3))
@@ -354,8 +369,14 @@ class Replayer:
         other = g[:, 0] + g[:, 1] - self.floor_geom  # the humanoid geom of a floor pair
         return frame[keep], self._geom_col[other[keep]], dist[keep], pos[keep]
 
-    def replay(self, root_translation: np.ndarray, local_rotations: np.ndarray, floor_height: float = 0.0,
-               fps: float = 60.0, residual: bool = True) -> ReplayResult:  # fmt: skip
+    def replay(
+        self,
+        root_translation: np.ndarray,
+        local_rotations: np.ndarray,
+        floor_height: float = 0.0,
+        fps: float = 60.0,
+        residual: bool = True,
+    ) -> ReplayResult:
         """Replay a sequence: kinematics + collision per frame, heights in numpy over all frames, and (if
         ``residual``) the root residual force of :mod:`jlm_env.physics.residual`."""
         if not (np.isfinite(fps) and fps > 0):
@@ -387,11 +408,22 @@ class Replayer:
         bottom = self._bottoms(xpos, xmat)
         fg = bottom[:, self.foot_cols]
         result = ReplayResult(
-            fps=float(fps), floor_height=float(floor_height), body_weight=self.body_weight,
-            geom_names=self.geom_names, lowest_height=bottom.min(axis=1), lowest_geom=bottom.argmin(axis=1),
-            geom_bottom=bottom, foot_height=np.stack([fg[:, :2].min(axis=1), fg[:, 2:].min(axis=1)], axis=1),
-            foot_geom_height=fg, foot_geom_xy=xpos[:, self.foot_cols, :2].copy(),
-            contact_frame=frame, contact_geom=geom, contact_dist=dist, contact_pos=pos, qpos=qpos)  # fmt: skip
+            fps=float(fps),
+            floor_height=float(floor_height),
+            body_weight=self.body_weight,
+            geom_names=self.geom_names,
+            lowest_height=bottom.min(axis=1),
+            lowest_geom=bottom.argmin(axis=1),
+            geom_bottom=bottom,
+            foot_height=np.stack([fg[:, :2].min(axis=1), fg[:, 2:].min(axis=1)], axis=1),
+            foot_geom_height=fg,
+            foot_geom_xy=xpos[:, self.foot_cols, :2].copy(),
+            contact_frame=frame,
+            contact_geom=geom,
+            contact_dist=dist,
+            contact_pos=pos,
+            qpos=qpos,
+        )
         if residual:
             res = self.residual_solver.solve(qpos, self.support_points(xpos, xmat), fps)
             result.residual_force, result.residual_torque, result.root_force = (

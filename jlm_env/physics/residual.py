@@ -43,8 +43,15 @@ class ResidualResult:
 def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     aw, ax, ay, az = np.moveaxis(a, -1, 0)
     bw, bx, by, bz = np.moveaxis(b, -1, 0)
-    return np.stack([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
-                     aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw], axis=-1)  # fmt: skip
+    return np.stack(
+        [
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ],
+        axis=-1,
+    )
 
 
 def quat_velocity(q1: np.ndarray, q2: np.ndarray) -> np.ndarray:
@@ -67,8 +74,9 @@ def pyramid_edges(mu: float = FRICTION) -> np.ndarray:
     return e / np.linalg.norm(e, axis=1, keepdims=True)
 
 
-def contact_columns(points: np.ndarray, com: np.ndarray, mu: float = FRICTION,
-                    torque_length: float = TORQUE_LENGTH) -> np.ndarray:  # fmt: skip
+def contact_columns(
+    points: np.ndarray, com: np.ndarray, mu: float = FRICTION, torque_length: float = TORQUE_LENGTH
+) -> np.ndarray:
     """(..., 6, 4n) wrench of a unit force along each friction-pyramid edge at each of ``points`` (..., n, 3):
     rows = force (3), then torque about ``com`` (..., 3) divided by ``torque_length``; columns point-major."""
     edges = pyramid_edges(mu)
@@ -79,8 +87,14 @@ def contact_columns(points: np.ndarray, com: np.ndarray, mu: float = FRICTION,
     return np.swapaxes(cols.reshape(cols.shape[:-3] + (-1, 6)), -1, -2)
 
 
-def explain_wrench(force: np.ndarray, torque: np.ndarray, points: np.ndarray, com: np.ndarray,
-                   mu: float = FRICTION, torque_length: float = TORQUE_LENGTH) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+def explain_wrench(
+    force: np.ndarray,
+    torque: np.ndarray,
+    points: np.ndarray,
+    com: np.ndarray,
+    mu: float = FRICTION,
+    torque_length: float = TORQUE_LENGTH,
+) -> tuple[np.ndarray, np.ndarray]:
     """Contact force (3,) and torque about ``com`` (3,) at ``points`` (n, 3) that best explain the wrench
     (force (3,), torque about ``com`` (3,)): NNLS over the friction-pyramid edge forces."""
     if len(points) == 0:
@@ -152,8 +166,15 @@ class ResidualSolver:
             m.opt.disableflags = saved
         return force, torque, com
 
-    def solve(self, qpos: np.ndarray, points: np.ndarray, fps: float, mu: float = FRICTION,
-              support_height: float = SUPPORT_HEIGHT, torque_length: float = TORQUE_LENGTH) -> ResidualResult:  # fmt: skip
+    def solve(
+        self,
+        qpos: np.ndarray,
+        points: np.ndarray,
+        fps: float,
+        mu: float = FRICTION,
+        support_height: float = SUPPORT_HEIGHT,
+        torque_length: float = TORQUE_LENGTH,
+    ) -> ResidualResult:
         """Residual of a floor-shifted qpos sequence (T, nq) with candidate support points (T, K, 3)."""
         qpos = np.asarray(qpos, dtype=np.float64)
         if points.shape[0] != len(qpos):
@@ -175,5 +196,10 @@ class ResidualSolver:
                 w = At @ lam
                 explained_f[t], explained_t[t] = w[:3], w[3:] * torque_length
         return ResidualResult(
-            force=np.linalg.norm(force - explained_f, axis=1), torque=np.linalg.norm(torque - explained_t, axis=1),
-            root_force=force, root_torque=torque, contact_force=explained_f, body_weight=self.body_weight)  # fmt: skip
+            force=np.linalg.norm(force - explained_f, axis=1),
+            torque=np.linalg.norm(torque - explained_t, axis=1),
+            root_force=force,
+            root_torque=torque,
+            contact_force=explained_f,
+            body_weight=self.body_weight,
+        )
