@@ -77,11 +77,16 @@ def tracked_head(clip: MotionClip, start: int = SIGNAL_LAG, stop: int | None = N
     return clip.joint_positions[start:stop, HEAD]
 
 
+def contact_recipe_of(clip: MotionClip) -> str:
+    """The contact recipe the clip's floor and labels were made with (``"ours"`` when not recorded)."""
+    return str(clip.metadata.get("contact_recipe", "ours"))
+
+
 def floor_of(clip: MotionClip) -> float:
     """The clip's floor height (m); without a stored one (synthetic clips), the importer's estimate."""
     if clip.floor_height is not None:
         return float(clip.floor_height)
-    return estimate_floor(clip.joint_positions, clip.fps)
+    return estimate_floor(clip.joint_positions, clip.fps, recipe=contact_recipe_of(clip))
 
 
 def contacts_of(clip: MotionClip) -> np.ndarray:
@@ -89,19 +94,27 @@ def contacts_of(clip: MotionClip) -> np.ndarray:
     :func:`floor_of`."""
     if clip.contacts is not None:
         return clip.contacts
-    return contact_labels(clip.joint_positions, floor_of(clip), clip.fps)
+    return motion_contacts(clip.joint_positions, clip)
+
+
+def motion_contacts(positions: np.ndarray, clip: MotionClip) -> np.ndarray:
+    """(N, 4) contact labels of any motion over ``clip``'s floor (a prediction of it), by the clip's rule."""
+    return contact_labels(positions, floor_of(clip), clip.fps, recipe=contact_recipe_of(clip))
 
 
 def place_poses(
-    poses: np.ndarray, head_positions: np.ndarray, offsets: np.ndarray, gram_schmidt: bool = True
+    poses: np.ndarray, head_positions: np.ndarray, offsets: np.ndarray, reading: str = "gram-schmidt"
 ) -> PlacedMotion:
-    """(N, 132) tracker output -> a world motion whose head joint lies on ``head_positions`` (N, 3)."""
-    local = pose_to_rotations(np.asarray(poses, dtype=np.float64), gram_schmidt=gram_schmidt)
+    """(N, 132) tracker output -> a world motion whose head joint lies on ``head_positions`` (N, 3); the 6D
+    is read by ``reading`` (:func:`jlm_env.pose.pose_to_rotations`)."""
+    local = pose_to_rotations(np.asarray(poses, dtype=np.float64), reading=reading)
     trans = head_aligned_translation(local, offsets, head_positions)
     pos, _ = forward_kinematics(local, trans, offsets)
     return PlacedMotion(local, trans, np.ascontiguousarray(pos))
 
 
-def place_on_clip(poses: np.ndarray, clip: MotionClip, start: int = SIGNAL_LAG) -> PlacedMotion:
+def place_on_clip(
+    poses: np.ndarray, clip: MotionClip, start: int = SIGNAL_LAG, reading: str = "gram-schmidt"
+) -> PlacedMotion:
     """Place poses predicted from :func:`clip_signals` of ``clip`` (from target frame ``start`` on)."""
-    return place_poses(poses, tracked_head(clip, start, start + len(poses)), clip.offsets)
+    return place_poses(poses, tracked_head(clip, start, start + len(poses)), clip.offsets, reading)

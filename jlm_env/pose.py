@@ -9,20 +9,23 @@ from __future__ import annotations
 
 import numpy as np
 
-from jlm_env.rotations import matrix_to_rot6d, rot6d_to_matrix, rot6d_to_matrix_raw
+from jlm_env.recipe import ROTATION_READINGS
+from jlm_env.rotations import matrix_to_rot6d, rot6d_to_matrix, rot6d_to_matrix_released
 from jlm_env.skeleton import HEAD, NUM_JOINTS, forward_kinematics
 
 POSE_DIM = NUM_JOINTS * 6  # 132
 
 
-def pose_to_rotations(pose: np.ndarray, gram_schmidt: bool = True) -> np.ndarray:
-    """(..., 132) -> (..., 22, 3, 3) local rotations. ``gram_schmidt=False`` reproduces the references'
-    raw ``[c1, c2, c1 x c2]`` conversion."""
+def pose_to_rotations(pose: np.ndarray, reading: str = "gram-schmidt") -> np.ndarray:
+    """(..., 132) -> (..., 22, 3, 3) local rotations, read by Gram-Schmidt or as the released AvatarJLM
+    test reads them (``reading="released"``: :func:`~jlm_env.rotations.rot6d_to_matrix_released`)."""
     pose = np.asarray(pose)
     if pose.shape[-1] != POSE_DIM:
         raise ValueError(f"a pose has {POSE_DIM} numbers (22 x 6D), got last dimension {pose.shape[-1]}")
+    if reading not in ROTATION_READINGS:
+        raise ValueError(f"rotation reading must be one of {', '.join(ROTATION_READINGS)}, got {reading!r}")
     d6 = pose.reshape(pose.shape[:-1] + (NUM_JOINTS, 6))
-    return rot6d_to_matrix(d6) if gram_schmidt else rot6d_to_matrix_raw(d6)
+    return rot6d_to_matrix(d6) if reading == "gram-schmidt" else rot6d_to_matrix_released(d6)
 
 
 def rotations_to_pose(local: np.ndarray) -> np.ndarray:

@@ -62,6 +62,30 @@ def rot6d_to_matrix_raw(d6: np.ndarray) -> np.ndarray:
     return np.stack([c1, c2, np.cross(c1, c2)], axis=-1)
 
 
+def rot6d_to_matrix_released(d6: np.ndarray) -> np.ndarray:
+    """How the released AvatarJLM test reads a predicted 6D: the raw matrix ``[c1, c2, c1 x c2]`` ->
+    quaternion by torchgeometry's ``rotation_matrix_to_quaternion`` (four cases on the diagonal; it assumes
+    a rotation) -> axis-angle -> the body model's Rodrigues, i.e. the rotation of the normalised quaternion.
+    For a proper rotation it is the identity map; for a non-orthonormal 6D it differs from Gram-Schmidt
+    (docs/protocol.md, step 4). Where the released square root would be of a negative number (NaN there),
+    the root is clamped at zero."""
+    r = rot6d_to_matrix_raw(np.asarray(d6, dtype=np.float64))
+    r00, r01, r02 = r[..., 0, 0], r[..., 0, 1], r[..., 0, 2]
+    r10, r11, r12 = r[..., 1, 0], r[..., 1, 1], r[..., 1, 2]
+    r20, r21, r22 = r[..., 2, 0], r[..., 2, 1], r[..., 2, 2]
+    t0, t1 = 1 + r00 - r11 - r22, 1 - r00 + r11 - r22
+    t2, t3 = 1 - r00 - r11 + r22, 1 + r00 + r11 + r22
+    q0 = np.stack([r21 - r12, t0, r10 + r01, r02 + r20], -1)
+    q1 = np.stack([r02 - r20, r10 + r01, t1, r21 + r12], -1)
+    q2 = np.stack([r10 - r01, r02 + r20, r21 + r12, t2], -1)
+    q3 = np.stack([t3, r21 - r12, r02 - r20, r10 - r01], -1)
+    low_z, x_gt_y, x_lt_neg_y = (r22 < 1e-6)[..., None], (r00 > r11)[..., None], (r00 < -r11)[..., None]
+    q = np.where(low_z, np.where(x_gt_y, q0, q1), np.where(x_lt_neg_y, q2, q3))
+    t = np.where(low_z[..., 0], np.where(x_gt_y[..., 0], t0, t1), np.where(x_lt_neg_y[..., 0], t2, t3))
+    q = 0.5 * q / np.sqrt(np.maximum(t, 1e-24))[..., None]
+    return quat_to_matrix(q)
+
+
 def matrix_to_axis_angle(R: np.ndarray) -> np.ndarray:
     Rf, lead = _flat(np.asarray(R, dtype=np.float64), 2)
     return _rotation().from_matrix(Rf).as_rotvec().reshape(lead + (3,))

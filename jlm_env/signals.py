@@ -3,7 +3,10 @@
 54 layout (docs/conventions.md section 3), block-major over head, left wrist, right wrist:
     0:18  global 6D rotation              18:36  6D of R(t-1)^T R(t)
     36:45 global position (m)             45:54  p(t) - p(t-1) (m per frame)
-396 layout: the same four quantities for all 22 joints, joint-major (22, [rot6, rotvel6, pos3, vel3]).
+396 layout: the same four quantities for all 22 joints, as AvatarJLM's network sees them: joint-major
+(22, [rot6, rotvel6, pos3, vel3]). AvatarJLM's *prepared files* store them block-major like the 54 (all 22
+rotations, then 22 rotation velocities, 22 positions, 22 velocities) and its data loader reshapes them:
+:func:`block_major_to_joint_major` converts such a stored row (docs/protocol.md, step 1).
 A clip of T frames gives T-1 signal frames: frame t of the signal describes clip frame t+1.
 """
 
@@ -64,6 +67,19 @@ def expand_to_full(signal54: np.ndarray, fill: float = 0.01) -> np.ndarray:
         full[..., j, 12:15] = s[..., 36 + 3 * k : 36 + 3 * k + 3]
         full[..., j, 15:18] = s[..., 45 + 3 * k : 45 + 3 * k + 3]
     return full.reshape(lead + (FULL_SIGNAL_DIM,))
+
+
+def block_major_to_joint_major(stored396: np.ndarray) -> np.ndarray:
+    """(..., 396) as AvatarJLM's prepared files store it (22 x 6D rotation, 22 x 6D rotation velocity,
+    22 x 3 position, 22 x 3 velocity) -> (..., 396) joint-major, the layout of :func:`expand_to_full`."""
+    x = np.asarray(stored396)
+    if x.shape[-1] != FULL_SIGNAL_DIM:
+        raise ValueError(f"a stored AvatarJLM input row has {FULL_SIGNAL_DIM} numbers, got {x.shape[-1]}")
+    lead, J = x.shape[:-1], NUM_JOINTS
+    parts = [x[..., : 6 * J], x[..., 6 * J : 12 * J], x[..., 12 * J : 15 * J], x[..., 15 * J :]]
+    widths = (6, 6, 3, 3)
+    per_joint = [p.reshape(lead + (J, w)) for p, w in zip(parts, widths, strict=True)]
+    return np.concatenate(per_joint, axis=-1).reshape(lead + (FULL_SIGNAL_DIM,))
 
 
 @dataclass

@@ -77,6 +77,17 @@ class Tracker(ABC):
     def fingerprint(self) -> str:
         return self.name
 
+    @property
+    def runs_fk(self) -> bool:
+        """True when the tracker runs forward kinematics of its own (AvatarJLM's stage 1), on a skeleton
+        that :meth:`set_fk_skeleton` can replace."""
+        return False
+
+    def set_fk_skeleton(self, offsets: np.ndarray) -> None:
+        """Run the tracker's own FK on these (22, 3) rest offsets from now on (the harness gives each clip's
+        body-model skeleton, as the released pipeline does). Only for trackers that :attr:`runs_fk`."""
+        raise NotImplementedError(f"tracker {self.name!r} runs no forward kinematics of its own")
+
     @abstractmethod
     def reset(self) -> None:
         """Forget the stream (start of a new sequence)."""

@@ -90,6 +90,15 @@ class ModelTracker(Tracker):
         return f"{self.name}{digest}{'+bf16' if self.bf16 else ''}"
 
     @property
+    def runs_fk(self) -> bool:
+        return hasattr(self.model, "set_fk_offsets")
+
+    def set_fk_skeleton(self, offsets: np.ndarray) -> None:
+        if not self.runs_fk:
+            super().set_fk_skeleton(offsets)
+        self.model.set_fk_offsets(offsets)
+
+    @property
     def device(self) -> torch.device:
         return next(self.model.parameters()).device
 

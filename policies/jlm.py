@@ -265,6 +265,14 @@ class AvatarJLM(nn.Module):
             rest_pose_init(self.joint_regressor.regressor[-1])
             rest_pose_init(self.motion_net.param_regressor[-1])
 
+    def set_fk_offsets(self, offsets: np.ndarray) -> None:
+        """Run stage 1's FK on these (22, 3) rest offsets (a body model's skeleton, as the released model
+        uses the body model it is given) instead of the configured table body."""
+        offsets = torch.as_tensor(np.asarray(offsets, dtype=np.float32))
+        if offsets.shape != (NUM_JOINTS, 3) or not torch.isfinite(offsets).all():
+            raise ValueError(f"AvatarJLM: FK offsets must be finite (22, 3), got {tuple(offsets.shape)}")
+        self.offsets.copy_(offsets.to(self.offsets.device))
+
     # ---- stage 1 and tokens: one frame at a time
 
     def stage1(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
@@ -443,9 +451,14 @@ class JLMTracker(ModelTracker):
 
 
 def released_checkpoint(ckpt: dict[str, Any]) -> tuple[str, dict[str, torch.Tensor]] | None:
-    """The released training's ``{"params": state_dict}`` checkpoint -> ("paper", its state dict)."""
+    """A checkpoint of the released training -> ("paper", its state dict): ``{"params": state_dict}`` as
+    its saved checkpoints hold it, or the bare state dict itself (a dict of tensors whose keys include the
+    released network's input embedding). Loading is strict, so any other dict fails with the key lists."""
     if "params" in ckpt and "state_dict" not in ckpt:
         return "paper", ckpt["params"]
+    bare = ckpt and all(isinstance(v, torch.Tensor) for v in ckpt.values())
+    if bare and "linear_embedding_static.weight" in ckpt:
+        return "paper", ckpt
     return None
 
 

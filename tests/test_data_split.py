@@ -9,6 +9,7 @@ import pytest
 
 from jlm_env.data.dataset import DatasetIndex, load_split
 from jlm_env.data.protocols import get_protocol
+from jlm_env.recipe import RELEASED
 from jlm_env.skeleton import Skeleton
 
 
@@ -89,7 +90,8 @@ def test_amass_protocols_on_a_fake_amass_tree(tmp_path: Path) -> None:
         "MPI_HDM05__bk__HDM_bk_02_poses",
     ]
     train = load_split(
-        "amass-p2-hdm05", "train", data_dir=root, cache=tmp_path / "c2", progress=False, paper_mode=False
+        "amass-p2-hdm05", "train", data_dir=root, cache=tmp_path / "c2", progress=False,
+        recipe=RELEASED.with_(body="true-shape"),
     )
     assert len(train) == 3 and not train[0].metadata["paper_mode"]
     np.testing.assert_allclose(train[0].offsets, Skeleton.smpl("female").offsets)

@@ -10,6 +10,7 @@ from pathlib import Path
 
 from jlm_env.data.dataset import DatasetIndex, ImportOptions, import_folder, sanity_figures
 from jlm_env.data.resample import MODES
+from jlm_env.recipe import CONTACT_RECIPES, recipe_for
 from jlm_env.skeleton import GENDERS
 
 
@@ -40,9 +41,22 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     imp.add_argument(
         "--resample",
         choices=MODES,
-        default="slerp",
+        default=None,
         help="slerp: real resampling; stride: keep every round(fps/FPS)-th frame, as the references do "
-        "(default: %(default)s)",
+        "(default: slerp; stride with --paper-mode)",
+    )
+    imp.add_argument(
+        "--contacts",
+        choices=CONTACT_RECIPES,
+        default=None,
+        help="floor and contact-label rule (docs/protocol.md; default: ours; released with --paper-mode)",
+    )
+    imp.add_argument(
+        "--min-frames",
+        type=int,
+        default=None,
+        metavar="N",
+        help="skip files of fewer than N frames after resampling (default: 2; 11 with --paper-mode)",
     )
     imp.add_argument(
         "--joint-map",
@@ -87,7 +101,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     imp.add_argument(
         "--paper-mode",
         action="store_true",
-        help="AMASS on the male model with zero betas, as the reference pipelines do",
+        help="the released AvatarJLM preparation: AMASS on the male model with zero betas, stride "
+        "resampling, files of <= 10 frames skipped, the released contact rule (each can be overridden)",
     )
     imp.add_argument("--no-progress", action="store_true", help="no progress bar")
     imp.set_defaults(func=_import)
@@ -108,16 +123,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _import(args: argparse.Namespace) -> int:
-    options = ImportOptions(
+    recipe = recipe_for(
+        args.paper_mode, resample=args.resample, contacts=args.contacts, min_frames=args.min_frames
+    )
+    options = ImportOptions.from_recipe(
+        recipe,
         fps=args.fps,
-        resample=args.resample,
         gender=args.gender,
         joint_map=str(args.joint_map) if args.joint_map else None,
         scale=args.scale,
         asf_spine3=args.asf_spine3,
         amc_fps=args.amc_fps,
         body_model=str(args.body_model) if args.body_model else None,
-        paper_mode=args.paper_mode,
     )
     try:
         report = import_folder(

@@ -29,6 +29,7 @@ from jlm_env.data.retarget import MotionImportError
 from jlm_env.io_utils import atomic_write_json
 from jlm_env.motion import MotionClip
 from jlm_env.paths import cache_dir, shared_data_dir
+from jlm_env.recipe import Recipe, recipe_for
 from jlm_env.skeleton import HEAD, TRACKED
 
 INDEX_NAME = "index.json"
@@ -37,12 +38,14 @@ INDEX_VERSION = 1
 
 @dataclass
 class ImportReport:
-    """What :func:`import_folder` did: clip ids imported/skipped, and ``failed`` (source path -> error)."""
+    """What :func:`import_folder` did: clip ids imported, skipped (already done) and too short (fewer
+    frames than ``min_frames``: not imported), and ``failed`` (source path -> error)."""
 
     out: Path
     imported: list[str] = field(default_factory=list)
     skipped: list[str] = field(default_factory=list)
     failed: dict[str, str] = field(default_factory=dict)
+    too_short: list[str] = field(default_factory=list)
 
     @property
     def ok(self) -> bool:
@@ -51,7 +54,7 @@ class ImportReport:
     def summary(self) -> str:
         lines = [
             f"{self.out}: {len(self.imported)} imported, {len(self.skipped)} already done, "
-            f"{len(self.failed)} failed"
+            f"{len(self.too_short)} too short (skipped), {len(self.failed)} failed"
         ]
         lines += [f"  FAILED {src}: {err}" for src, err in sorted(self.failed.items())]
         return "\n".join(lines)
@@ -61,11 +64,14 @@ class ImportReport:
 class DatasetIndex:
     """``out/index.json``: the converted clips of a folder.
 
-    ``clips`` maps clip id -> {frames, fps, source, format, skeleton, floor_height, size, mtime_ns}."""
+    ``clips`` maps clip id -> {frames, fps, source, format, skeleton, floor_height, size, mtime_ns};
+    ``too_short`` clip id -> {too_short (why), source, size, mtime_ns} of files not imported for having
+    fewer frames than ``min_frames`` (kept so that a re-run does not convert them again)."""
 
     root: Path
     options: dict[str, Any]
     clips: dict[str, dict[str, Any]]
+    too_short: dict[str, dict[str, Any]] = field(default_factory=dict)
 
     @classmethod
     def load(cls, root: str | Path) -> DatasetIndex:
@@ -77,29 +83,41 @@ class DatasetIndex:
             )
         try:
             data = json.loads(path.read_text(encoding="utf-8"))
-            return cls(root, dict(data["options"]), dict(data["clips"]))
+            return cls(root, dict(data["options"]), dict(data["clips"]), dict(data.get("too_short", {})))
         except (json.JSONDecodeError, KeyError, TypeError) as err:
             raise ValueError(f"{path}: not a jlm-env dataset index ({err!r})") from None
 
     def save(self) -> Path:
         return atomic_write_json(
             self.root / INDEX_NAME,
-            {"version": INDEX_VERSION, "options": self.options, "clips": dict(sorted(self.clips.items()))},
+            {
+                "version": INDEX_VERSION,
+                "options": self.options,
+                "clips": dict(sorted(self.clips.items())),
+                "too_short": dict(sorted(self.too_short.items())),
+            },
         )
 
     def save_merged(self, updates: dict[str, dict[str, Any]]) -> Path:
-        """Add ``updates`` to the index on disk (re-read under a lock) and write it: several processes
-        importing into one folder (e.g. two splits into the cache) do not drop each other's clips."""
+        """Add ``updates`` (entries of :attr:`clips`, or of :attr:`too_short` when they have that key) to
+        the index on disk (re-read under a lock) and write it: several processes importing into one folder
+        (e.g. two splits into the cache) do not drop each other's clips."""
         self.root.mkdir(parents=True, exist_ok=True)
         with open(self.root / ".index.lock", "a") as lock:
             fcntl.flock(lock, fcntl.LOCK_EX)
             try:
                 try:
                     disk = DatasetIndex.load(self.root)
-                    base = disk.clips if disk.options == self.options else {}
+                    same = disk.options == self.options
+                    base, base_short = (disk.clips, disk.too_short) if same else ({}, {})
                 except (FileNotFoundError, ValueError):
-                    base = {}
-                self.clips = {**base, **self.clips, **updates}
+                    base, base_short = {}, {}
+                short = {k: v for k, v in updates.items() if "too_short" in v}
+                done = {k: v for k, v in updates.items() if "too_short" not in v}
+                self.clips = {k: v for k, v in {**base, **self.clips, **done}.items() if k not in short}
+                self.too_short = {
+                    k: v for k, v in {**base_short, **self.too_short, **short}.items() if k not in done
+                }
                 return self.save()
             finally:
                 fcntl.flock(lock, fcntl.LOCK_UN)
@@ -126,14 +144,25 @@ def clip_id_for(rel_path: str | Path) -> str:
     return "__".join(rel.with_suffix("").parts)
 
 
+class ClipTooShort(MotionImportError):
+    """A file whose clip has fewer than ``ImportOptions.min_frames`` frames after resampling: skipped, not
+    imported (the released preparation skips sequences of <= 10 frames)."""
+
+
 def convert_file(
     path: str | Path, options: ImportOptions = ImportOptions(), clip_id: str | None = None
 ) -> MotionClip:
-    """Import one file, resample it to ``options.fps`` and set its floor and contacts."""
+    """Import one file, resample it to ``options.fps`` and set its floor and contacts (by
+    ``options.contacts``). Raises :class:`ClipTooShort` below ``options.min_frames`` frames."""
     clip = read_motion_file(path, options, clip_id)
     if clip.num_frames < 2:
         raise MotionImportError(f"{path}: only {clip.num_frames} frame(s) after import (need at least 2)")
-    return with_floor_and_contacts(resample_clip(clip, options.fps, options.resample))
+    clip = resample_clip(clip, options.fps, options.resample)
+    if clip.num_frames < options.min_frames:
+        raise ClipTooShort(
+            f"{path}: {clip.num_frames} frame(s) after resampling, fewer than {options.min_frames}"
+        )
+    return with_floor_and_contacts(clip, options.contacts)
 
 
 def _stat(path: Path) -> tuple[int, int]:
@@ -147,7 +176,10 @@ def _convert_job(src_path: str, out_path: str, clip_id: str, options: ImportOpti
     size, mtime = _stat(path)
     with warnings.catch_warnings():  # import_folder says it once for the whole folder
         warnings.filterwarnings("ignore", message=".*no body model given")
-        clip = convert_file(path, options, clip_id)
+        try:
+            clip = convert_file(path, options, clip_id)
+        except ClipTooShort as err:  # indexed as such, so that a re-run does not try again
+            return {"too_short": str(err), "source": str(path), "size": size, "mtime_ns": mtime}
     clip.save(out_path)
     return {
         "frames": clip.num_frames,
@@ -214,15 +246,16 @@ def import_folder(
         if not path.is_file():
             report.failed[str(path)] = "file not found"
             continue
-        entry = index.clips.get(cid)
+        entry = index.clips.get(cid) or index.too_short.get(cid)
         if (
             entry
-            and index.clip_path(cid).is_file()
+            and ("too_short" in entry or index.clip_path(cid).is_file())
             and (entry.get("size"), entry.get("mtime_ns")) == _stat(path)
         ):
-            report.skipped.append(cid)
+            (report.too_short if "too_short" in entry else report.skipped).append(cid)
             continue
         index.clips.pop(cid, None)
+        index.too_short.pop(cid, None)
         jobs.append((str(path), str(index.clip_path(cid)), cid))
 
     def done(cid: str, source: str, result: dict[str, Any] | BaseException) -> None:
@@ -233,6 +266,9 @@ def import_folder(
                 else f"{type(result).__name__}: {result}"
             )
             report.failed[source] = msg if source in msg else f"{source}: {msg}"
+        elif "too_short" in result:
+            index.too_short[cid] = updates[cid] = result
+            report.too_short.append(cid)
         else:
             index.clips[cid] = updates[cid] = result
             report.imported.append(cid)
@@ -300,18 +336,19 @@ def load_split(
     fps: float = 60.0,
     progress: bool = True,
     *,
-    resample: str = "slerp",
+    recipe: Recipe | None = None,
     workers: int = 2,
     splits_dir: str | Path | None = None,
     body_model: str | None = None,
-    paper_mode: bool = True,
-) -> list[MotionClip]:
+) -> SplitClips:
     """The clips of one split of a protocol, at ``fps`` with floor height and contacts set.
 
     On first use the split's files are converted into ``cache`` (default ``cache_dir()/<source>``, e.g.
-    ``.cache/v1/cmu-bvh``; a suffix names a non-default rate/method/shape); later calls just load them.
-    ``data_dir`` (default ``$JLM_ENV_DATA`` or ``../shared/data``) holds ``cmu-bvh/`` or the AMASS subsets.
-    AMASS clips use the male model with zero betas unless ``paper_mode=False`` (true gender and shape).
+    ``.cache/v1/cmu-bvh``; a suffix names a non-default rate/method/recipe/shape); later calls just load
+    them. ``data_dir`` (default ``$JLM_ENV_DATA`` or ``../shared/data``) holds ``cmu-bvh/`` or the AMASS
+    subsets. ``recipe`` (default: the protocol's, :func:`jlm_env.recipe.recipe_for`) sets the resampling,
+    the shortest clip kept, the contact rule and the AMASS body (paper: male, zero betas). Files with too few
+    frames are left out and named in the result's ``skipped_short``.
 
     Raises:
         FileNotFoundError: no data, or files of the split missing (the message says how to get them).
@@ -327,9 +364,8 @@ def load_split(
             f"{', '.join(missing[:3])}. {DATA_HELP}"
         )
     source = get_source(proto.source)
-    options = source.import_options(
-        ImportOptions(fps=fps, resample=resample, body_model=body_model, paper_mode=paper_mode)
-    )
+    recipe = recipe_for(proto.paper) if recipe is None else recipe
+    options = source.import_options(ImportOptions.from_recipe(recipe, fps=fps, body_model=body_model))
     cache = Path(cache) if cache is not None else cache_dir() / source.cache_name(options)
     report = import_folder(folder, cache, workers=workers, progress=progress, only=rels, options=options)
     if report.failed:
@@ -337,13 +373,29 @@ def load_split(
             f"protocol {protocol} ({split}): {len(report.failed)} file(s) failed to import:\n"
             + "\n".join(f"  {k}: {v}" for k, v in sorted(report.failed.items()))
         )
-    clips = [
-        MotionClip.load(cache / f"{clip_id_for(r)}.npz")
-        for r in tqdm(rels, desc=f"load {protocol}/{split}", unit="clip", disable=not progress)
-    ]
+    short = set(report.too_short)
+    clips = SplitClips(
+        (
+            MotionClip.load(cache / f"{clip_id_for(r)}.npz")
+            for r in tqdm(rels, desc=f"load {protocol}/{split}", unit="clip", disable=not progress)
+            if clip_id_for(r) not in short
+        ),
+        recipe=recipe,
+        skipped_short=sorted(short),
+    )
     for c in clips:
         c.metadata.setdefault("protocol", protocol)
     return clips
+
+
+class SplitClips(list):
+    """The clips of a split (a list), with the ``recipe`` they were prepared by and the ids of the files
+    left out for having fewer than its ``min_frames`` frames (``skipped_short``)."""
+
+    def __init__(self, clips: Iterable[MotionClip], recipe: Recipe, skipped_short: list[str]) -> None:
+        super().__init__(clips)
+        self.recipe = recipe
+        self.skipped_short = skipped_short
 
 
 # ------------------------------------------------------------------------------------------- figures

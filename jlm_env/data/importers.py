@@ -12,10 +12,12 @@ import importlib
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from jlm_env.data.resample import MODES
 from jlm_env.data.retarget import JointMap, MotionImportError
 from jlm_env.motion import MotionClip
+from jlm_env.recipe import Recipe
 
 #: The modules whose import registers the built-in formats.
 BUILTIN_FORMATS: tuple[str, ...] = ("jlm_env.data.bvh", "jlm_env.data.asf_amc", "jlm_env.data.amass")
@@ -39,6 +41,8 @@ class ImportOptions:
         amc_fps: AMC frame rate (AMC files do not store one).
         body_model: AMASS body-model folder or .npz (None: the mean-shape table skeleton, with a warning).
         paper_mode: AMASS on the male model with zero betas, as the reference pipelines do.
+        contacts: the floor and contact-label recipe, ``"ours"`` or ``"released"`` (:mod:`jlm_env.recipe`).
+        min_frames: files with fewer frames after resampling are skipped, not imported (released: 11).
     """
 
     fps: float = 60.0
@@ -50,12 +54,27 @@ class ImportOptions:
     amc_fps: float = 120.0
     body_model: str | None = None
     paper_mode: bool = False
+    contacts: str = "ours"
+    min_frames: int = 2
 
     def __post_init__(self) -> None:
         if self.resample not in MODES:
             raise ValueError(f"resample must be one of {MODES}, got {self.resample!r}")
         if not self.fps > 0:
             raise ValueError(f"fps must be positive, got {self.fps}")
+        Recipe(resample=self.resample, contacts=self.contacts, min_frames=self.min_frames)  # checks them
+
+    @classmethod
+    def from_recipe(cls, recipe: Recipe, **fields: Any) -> ImportOptions:
+        """The import options that carry out ``recipe``'s data steps (resampling, skipping short clips,
+        contacts, AMASS body), plus ``fields``."""
+        return cls(
+            resample=recipe.resample,
+            min_frames=recipe.min_frames,
+            contacts=recipe.contacts,
+            paper_mode=recipe.body == "paper",
+            **fields,
+        )
 
     def load_joint_map(self) -> JointMap | None:
         """The map of the ``joint_map`` file (None when unset: the format's own CMU map)."""

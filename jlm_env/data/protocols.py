@@ -64,6 +64,8 @@ class Protocol:
             ``"CMU/142/142_19_poses.npz"``).
         train, test: clip ids, or whole subset names when ``by_subset`` is set.
         by_subset: ids are AMASS subset folders (every file under them belongs to the split).
+        paper: a protocol of the published tables: it runs the released recipe by default
+            (:data:`jlm_env.recipe.RELEASED`), so that its numbers compare with theirs.
     """
 
     name: str
@@ -71,6 +73,7 @@ class Protocol:
     train: tuple[str, ...]
     test: tuple[str, ...]
     by_subset: bool = False
+    paper: bool = False
 
     def ids(self, split: str) -> tuple[str, ...]:
         if split not in ("train", "test"):
@@ -113,17 +116,20 @@ class DataSource:
         return folder.is_dir() and (self.marker is None or any(folder.glob(self.marker)))
 
     def import_options(self, options: ImportOptions) -> ImportOptions:
-        """``options`` less what does not apply to this source: fields other than ``fps``, ``resample``
-        and :attr:`options` go back to their defaults."""
-        keep = {"fps", "resample", *self.options}
+        """``options`` less what does not apply to this source: fields other than the recipe's (``fps``,
+        ``resample``, ``contacts``, ``min_frames``) and :attr:`options` go back to their defaults."""
+        keep = {"fps", "resample", "contacts", "min_frames", *self.options}
         return ImportOptions(**{f.name: getattr(options, f.name) for f in fields(options) if f.name in keep})
 
     def cache_name(self, options: ImportOptions) -> str:
         """The cache folder of its clips imported with ``options``: the name, ``-<fps>fps-<method>`` off
-        the default 60 fps slerp, then :attr:`cache_tag`."""
+        the default 60 fps slerp, ``-contacts-<recipe>`` and ``-min<N>`` off our contacts and 2 frames, then
+        :attr:`cache_tag`."""
         default_rate = (options.fps, options.resample) == (60.0, "slerp")
         rate = "" if default_rate else f"-{options.fps:g}fps-{options.resample}"
-        return f"{self.name}{rate}{self.cache_tag(options)}"
+        contacts = "" if options.contacts == "ours" else f"-contacts-{options.contacts}"
+        short = "" if options.min_frames == 2 else f"-min{options.min_frames}"
+        return f"{self.name}{rate}{contacts}{short}{self.cache_tag(options)}"
 
 
 _SOURCES: dict[str, DataSource] = {}
@@ -260,13 +266,14 @@ def _amass_p1(name: str, splits_dir: str | Path | None) -> Protocol:
     d = Path(splits_dir)
     train = sum((_read_split(d / s / "train_split.txt") for s in P1_SUBSETS), ())
     test = sum((_read_split(d / s / "test_split.txt") for s in P1_SUBSETS), ())
-    return Protocol(name, "amass", train, test)
+    return Protocol(name, "amass", train, test, paper=True)
 
 
 def _amass_p2(name: str, splits_dir: str | Path | None) -> Protocol:
     """``amass-p2-<key>``: the Protocol 1 subset of :data:`P2_TEST` ``key`` held out for test."""
     held = P2_TEST[name.removeprefix("amass-p2-")]
-    return Protocol(name, "amass", tuple(s for s in P1_SUBSETS if s != held), (held,), by_subset=True)
+    train = tuple(s for s in P1_SUBSETS if s != held)
+    return Protocol(name, "amass", train, (held,), by_subset=True, paper=True)
 
 
 for _key in P2_TEST:
@@ -275,7 +282,7 @@ for _key in P2_TEST:
 
 @register_protocol("amass-p3")
 def _amass_p3(name: str, splits_dir: str | Path | None) -> Protocol:
-    return Protocol(name, "amass", P3_TRAIN, P3_TEST, by_subset=True)
+    return Protocol(name, "amass", P3_TRAIN, P3_TEST, by_subset=True, paper=True)
 
 
 #: The built-in protocols (:func:`available_protocols` also lists those registered later).

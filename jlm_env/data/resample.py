@@ -7,9 +7,8 @@ from __future__ import annotations
 import numpy as np
 
 from jlm_env.motion import MotionClip
+from jlm_env.recipe import RESAMPLE_MODES as MODES
 from jlm_env.rotations import matrix_to_quat, quat_to_matrix
-
-MODES = ("slerp", "stride")
 
 
 def slerp_quaternions(q0: np.ndarray, q1: np.ndarray, w: np.ndarray) -> np.ndarray:

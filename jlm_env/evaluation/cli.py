@@ -12,12 +12,13 @@ import datetime as _dt
 import subprocess
 import sys
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
 from jlm_env.io_utils import atomic_write_text
 from jlm_env.motion import MotionClip
+from jlm_env.recipe import CONTACT_RECIPES, RESAMPLE_MODES, ROTATION_READINGS, Recipe, recipe_for
 from jlm_env.trackers import Tracker, demo_trackers, make_tracker
 
 
@@ -40,7 +41,12 @@ class EvaluationRequest:
     data_dir: str | None = None
     splits_dir: str | None = None  # AMASS protocols: folder of the split lists
     body_model: str | None = None  # AMASS: folder of SMPL-H/SMPL-X body-model .npz files
-    paper_mode: bool = True  # AMASS: male model, zero betas (the references); False: true gender and shape
+    # Overrides of the protocol's recipe (None: the protocol's default; jlm_env.recipe, docs/protocol.md).
+    resample: str | None = None
+    min_frames: int | None = None
+    contacts: str | None = None
+    rotation_reading: str | None = None
+    body: str | None = None  # AMASS: "paper" (male, zero betas, the default) or "true-shape"
     device: str = "cpu"
     bf16: bool = False  # trackers that support it (the learned ones) run under bf16 autocast
     progress: bool = True
@@ -166,6 +172,21 @@ def render_worst(
     return out
 
 
+def request_recipe(req: EvaluationRequest) -> Recipe:
+    """The protocol's default recipe with the request's overrides (:func:`jlm_env.recipe.recipe_for`)."""
+    from jlm_env.data.protocols import get_protocol
+
+    paper = get_protocol(req.protocol, req.splits_dir).paper
+    return recipe_for(
+        paper,
+        resample=req.resample,
+        min_frames=req.min_frames,
+        contacts=req.contacts,
+        rotation_reading=req.rotation_reading,
+        body=req.body,
+    )
+
+
 def run_evaluation(req: EvaluationRequest) -> EvaluationOutcome:
     """The ``evaluate`` job: see the module docstring."""
     import time
@@ -178,6 +199,7 @@ def run_evaluation(req: EvaluationRequest) -> EvaluationOutcome:
     if req.mode not in harness.MODES:
         raise ValueError(f"--mode must be one of {harness.MODES}, got {req.mode!r}")
     t0 = time.perf_counter()
+    recipe = request_recipe(req)
     root = Path(req.out)
     run = RunFolder(root)
     names = [t.name if isinstance(t, Tracker) else t for t in req.trackers]
@@ -191,6 +213,8 @@ def run_evaluation(req: EvaluationRequest) -> EvaluationOutcome:
             "max_frames": req.max_frames,
             "trackers": names,
             "clips": list(req.clips) if req.clips else None,
+            "recipe": asdict(recipe),
+            "body_model": req.body_model,
         }
     )
     trackers, skipped = build_trackers(
@@ -205,8 +229,9 @@ def run_evaluation(req: EvaluationRequest) -> EvaluationOutcome:
         progress=req.progress,
         splits_dir=req.splits_dir,
         body_model=req.body_model,
-        paper_mode=req.paper_mode,
+        recipe=recipe,
     )
+    skipped_short = list(clips.skipped_short)
     clips = select_clips(clips, req.clips, req.max_frames)
     physics = harness.PhysicsJudge() if req.physics else None
     prints = {name: tracker.fingerprint for name, tracker in trackers.items()}
@@ -219,8 +244,22 @@ def run_evaluation(req: EvaluationRequest) -> EvaluationOutcome:
         joint_sets=req.joint_sets,
         progress=req.progress,
         fingerprints=prints,
+        reading=recipe.rotation_reading,
+        clip_skeletons=req.body_model is not None,
     )
-    notes = [f"Tracker {name} was skipped: {why}" for name, why in skipped.items()]
+    fk_skeletons = {
+        name: "each clip's skeleton, from the body-model files" if clip_fk else "its own"
+        for name, clip_fk in harness.fk_skeletons(trackers, req.body_model is not None).items()
+    }
+    notes = [f"Recipe: {recipe.describe()}."]
+    if skipped_short:
+        notes.append(f"{len(skipped_short)} clip(s) with fewer than {recipe.min_frames} frames were skipped.")
+    notes += [
+        f"Tracker {name} ran its stage-1 FK on {how}."
+        for name, how in fk_skeletons.items()
+        if how != "its own"
+    ]
+    notes += [f"Tracker {name} was skipped: {why}" for name, why in skipped.items()]
     if not req.physics:
         notes.append("Physics replay was off (--no-physics): no physical metrics.")
     if req.max_frames:
@@ -242,6 +281,9 @@ def run_evaluation(req: EvaluationRequest) -> EvaluationOutcome:
         extra={
             "notes": notes,
             "skipped": skipped,
+            "recipe": asdict(recipe),
+            "skipped_short": skipped_short,
+            "fk_skeletons": fk_skeletons,
             "precision": "bf16" if req.bf16 else "fp32",
             "frames": sum(len(c) - 1 for c in clips),
             "timings_s": {
@@ -292,7 +334,11 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         data_dir=args.data_dir,
         splits_dir=args.splits_dir,
         body_model=args.body_model,
-        paper_mode=not args.true_shape,
+        body="true-shape" if args.true_shape else None,
+        resample=args.resample,
+        min_frames=args.min_frames,
+        contacts=args.contacts,
+        rotation_reading=args.rotation_reading,
         device=args.device,
         bf16=args.bf16,
         progress=not args.quiet,
@@ -417,6 +463,39 @@ def register(subparsers: Any) -> None:
         "--true-shape",
         action="store_true",
         help="AMASS: each clip's gender and betas instead of the references' male, zero-betas body",
+    )
+    recipe = p.add_argument_group(
+        "recipe",
+        "Where our pipeline and the released AvatarJLM one differ (docs/protocol.md). The paper protocols "
+        "(amass-p1, amass-p2-*, amass-p3) default to the released recipe, the others to ours; each option "
+        "overrides one step, and metrics.json records the recipe that ran.",
+    )
+    recipe.add_argument(
+        "--rotation-reading",
+        choices=ROTATION_READINGS,
+        default=None,
+        help="how predicted 6D is read for placement and metrics: Gram-Schmidt (ours), or the released "
+        "raw matrix -> quaternion -> axis-angle -> Rodrigues",
+    )
+    recipe.add_argument(
+        "--contacts",
+        choices=CONTACT_RECIPES,
+        default=None,
+        help="floor and contact-label rule (forward differences, DBSCAN noise and heights above the raw "
+        "median in the released one)",
+    )
+    recipe.add_argument(
+        "--resample",
+        choices=RESAMPLE_MODES,
+        default=None,
+        help="slerp (real resampling, ours) or stride (every round(fps/60)-th frame, labelled 60 fps)",
+    )
+    recipe.add_argument(
+        "--min-frames",
+        type=int,
+        default=None,
+        metavar="N",
+        help="skip clips of fewer than N frames after resampling (released 11, ours 2)",
     )
     p.add_argument("--max-frames", type=int, default=None, help="cut each clip to its first N frames")
     p.add_argument(

@@ -18,11 +18,18 @@ from typing import Any
 import numpy as np
 from tqdm.auto import tqdm
 
-from jlm_env.data.contacts import contact_labels
 from jlm_env.evaluation.results import GROUND_TRUTH, ClipEvaluation, RunFolder
 from jlm_env.metrics.kinematic import kinematic_metrics, per_frame_position_error, per_joint_position_error
 from jlm_env.motion import CONTACT_JOINTS, MotionClip
-from jlm_env.pipeline import PlacedMotion, clip_signals, contacts_of, floor_of, place_on_clip, target_frames
+from jlm_env.pipeline import (
+    PlacedMotion,
+    clip_signals,
+    contacts_of,
+    floor_of,
+    motion_contacts,
+    place_on_clip,
+    target_frames,
+)
 from jlm_env.trackers import Tracker
 
 MODES: tuple[str, ...] = ("batched", "streaming")
@@ -118,7 +125,7 @@ def score(
         per_joint_error=per_joint_position_error(motion.joint_positions, gt.joint_positions).tolist(),
         per_frame_error=per_frame_position_error(motion.joint_positions, gt.joint_positions).tolist(),
         contacts_gt=_contact_strings(gt_contacts),
-        contacts_pred=_contact_strings(contact_labels(motion.joint_positions, floor, clip.fps)),
+        contacts_pred=_contact_strings(motion_contacts(motion.joint_positions, clip)),
         timings=dict(timings or {}),
     )
 
@@ -129,10 +136,12 @@ def ground_truth_motion(clip: MotionClip) -> PlacedMotion:
     return PlacedMotion(gt.local_rotations, gt.root_translation, gt.joint_positions)
 
 
-def tracker_motion(tracker: Tracker, clip: MotionClip, mode: str = "batched") -> tuple[PlacedMotion, float]:
+def tracker_motion(
+    tracker: Tracker, clip: MotionClip, mode: str = "batched", reading: str = "gram-schmidt"
+) -> tuple[PlacedMotion, float]:
     """Predict a clip and place it by head alignment; returns the motion and the inference seconds."""
     poses, seconds = predict(tracker, clip, mode)
-    return place_on_clip(poses, clip), seconds
+    return place_on_clip(poses, clip, reading=reading), seconds
 
 
 #: Joints drawn in contact plots, named (for labels).
@@ -168,6 +177,12 @@ class PhysicsJudge:
 # -------------------------------------------------------------------------------------------- a run
 
 
+def fk_skeletons(trackers: Mapping[str, Tracker], clip_skeletons: bool) -> dict[str, bool]:
+    """name -> whether :func:`evaluate_clips` gives the tracker each clip's skeleton for its own FK
+    (``clip_skeletons`` and the tracker :attr:`~jlm_env.trackers.Tracker.runs_fk`)."""
+    return {name: clip_skeletons and tracker.runs_fk for name, tracker in trackers.items()}
+
+
 def evaluate_clips(
     run: RunFolder,
     trackers: Mapping[str, Tracker],
@@ -177,11 +192,15 @@ def evaluate_clips(
     joint_sets: str = "jlm",
     progress: bool = True,
     fingerprints: Mapping[str, str] | None = None,
+    reading: str = "gram-schmidt",
+    clip_skeletons: bool = False,
 ) -> dict[str, list[ClipEvaluation]]:
     """Every tracker (and the ground truth, as GROUND_TRUTH) on every clip. A (tracker, clip) pair whose
     result file exists, with the same fingerprint (``fingerprints[name]``, default the name), is read back,
     not redone; each new result is saved as soon as it is scored, so an interrupted run resumes where it
-    stopped."""
+    stopped. ``reading``: how predicted 6D poses are read (:func:`jlm_env.pose.pose_to_rotations`).
+    ``clip_skeletons``: trackers that run FK of their own run it on each clip's skeleton
+    (:func:`fk_skeletons`)."""
     names = [GROUND_TRUTH, *trackers]
     prints = {n: (fingerprints or {}).get(n, n) for n in names}
     out: dict[str, list[ClipEvaluation]] = {n: [] for n in names}
@@ -202,7 +221,9 @@ def evaluate_clips(
                 if name == GROUND_TRUTH:
                     motion, timings = gt_motion, {"physics": gt_physics_s}
                 else:
-                    motion, seconds = tracker_motion(trackers[name], clip, mode)
+                    if clip_skeletons and trackers[name].runs_fk:
+                        trackers[name].set_fk_skeleton(clip.offsets)
+                    motion, seconds = tracker_motion(trackers[name], clip, mode, reading)
                     timings = {"inference": seconds}
                 phys = None
                 if physics is not None:
