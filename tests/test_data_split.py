@@ -90,7 +90,11 @@ def test_amass_protocols_on_a_fake_amass_tree(tmp_path: Path) -> None:
         "MPI_HDM05__bk__HDM_bk_02_poses",
     ]
     train = load_split(
-        "amass-p2-hdm05", "train", data_dir=root, cache=tmp_path / "c2", progress=False,
+        "amass-p2-hdm05",
+        "train",
+        data_dir=root,
+        cache=tmp_path / "c2",
+        progress=False,
         recipe=RELEASED.with_(body="true-shape"),
     )
     assert len(train) == 3 and not train[0].metadata["paper_mode"]
