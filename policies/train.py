@@ -38,6 +38,7 @@ from tqdm import tqdm
 
 from jlm_env.io_utils import atomic_write, atomic_write_json
 from jlm_env.metrics.kinematic import kinematic_metrics, mean_over_sequences
+from jlm_env.metrics.robustness import OVER_SEQUENCES, robustness_metrics
 from jlm_env.motion import MotionClip
 from jlm_env.pipeline import clip_signals, floor_of, place_on_clip, target_frames
 from jlm_env.trackers import Tracker
@@ -50,7 +51,17 @@ from policies.train_config import TrainConfig, model_overrides
 #: consecutive non-finite steps tolerated (skipped) before training stops with an error.
 MAX_BAD_STEPS = 10
 #: metrics written to val.csv (the first one picks the best checkpoint).
-VAL_METRICS: tuple[str, ...] = ("MPJPE", "MPJRE", "Jitter", "MPJVE", "H-PE", "U-PE", "L-PE")
+VAL_METRICS: tuple[str, ...] = (
+    "MPJPE",
+    "MPJRE",
+    "Jitter",
+    "MPJVE",
+    "H-PE",
+    "U-PE",
+    "L-PE",
+    "Flips",
+    "MaxTurn",
+)
 
 
 # ----------------------------------------------------------------------------------------- evaluation
@@ -59,25 +70,25 @@ VAL_METRICS: tuple[str, ...] = ("MPJPE", "MPJRE", "Jitter", "MPJVE", "H-PE", "U-
 def evaluate_tracker(
     tracker: Tracker, clips: Sequence[MotionClip], max_frames: int = 0, progress: bool = False
 ) -> dict[str, float]:
-    """Unweighted mean over clips of the kinematic metrics of head-aligned ``tracker.predict``, each clip
-    cut to its first ``max_frames`` predicted frames (0 = all): the harness's pipeline without physics."""
+    """The kinematic and robustness metrics of head-aligned ``tracker.predict`` over clips (means, total
+    flips, largest turn), each clip cut to its first ``max_frames`` predicted frames (0 = all): the
+    harness's pipeline without physics."""
     rows = []
     for clip in tqdm(clips, desc="eval", leave=False, disable=not progress):
         if max_frames > 0:
             clip = clip[: max_frames + 1]
         placed = place_on_clip(tracker.predict(clip_signals(clip)), clip)
         gt = target_frames(clip)
-        rows.append(
-            kinematic_metrics(
-                placed.joint_positions,
-                gt.joint_positions,
-                placed.local_rotations,
-                gt.local_rotations,
-                floor_of(clip),
-                fps=clip.fps,
-            )
+        row = kinematic_metrics(
+            placed.joint_positions,
+            gt.joint_positions,
+            placed.local_rotations,
+            gt.local_rotations,
+            floor_of(clip),
+            fps=clip.fps,
         )
-    return mean_over_sequences(rows)
+        rows.append({**row, **robustness_metrics(placed.local_rotations, gt.local_rotations)})
+    return mean_over_sequences(rows, OVER_SEQUENCES)
 
 
 def _pick(clips: Sequence[MotionClip], n: int) -> list[MotionClip]:

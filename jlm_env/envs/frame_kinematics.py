@@ -97,6 +97,11 @@ class FrameKinematics:
             np.matmul(g[ps], self._local[js], out=g[js])
         return g[:, :3, 3], g[:, :3, :3]
 
+    @property
+    def global_rotations(self) -> np.ndarray:
+        """(22, 3, 3) global rotations of the last FK result (a view)."""
+        return self._glob[:, :3, :3]
+
     def translate(self, delta: np.ndarray) -> np.ndarray:
         """Shift the last FK result by ``delta`` (3,); returns the positions."""
         self._glob[:, :3, 3] += delta

@@ -15,12 +15,14 @@ Reward (default ``"mpjpe"``): minus the frame's MPJPE in metres. ``"exp_mpjpe"``
 
 Reset ``info``: ``clip_id``, ``start_frame``, ``num_frames``, ``valid_frames``, ``tracker_valid``.
 Per-step ``info``: ``clip_id``, ``frame`` (clip frame just predicted), ``mpjpe`` (m), ``joint_errors``
-(22,) m, ``contacts`` (4,) bool for joints (7, 8, 10, 11), ``penetration`` (m, >= 0), ``valid_frames``
+(22,) m, ``contacts`` (4,) bool for joints (7, 8, 10, 11), ``penetration`` (m, >= 0), ``turn`` (deg: the
+largest turn of a predicted joint's global rotation since the previous step), ``flip`` (a turn of more than
+90 deg where the ground truth turns less than 30: :mod:`jlm_env.metrics.robustness`), ``valid_frames``
 (rows of the next window observation that hold signal; the rest are zero padding at the front) and
 ``tracker_valid`` (3,) of the next observation's frame. ``contacts``/``penetration`` come from MuJoCo when
 ``physics=True``, else from the joint heights. At the episode's last step ``info`` adds ``metrics`` (the
-evaluation harness's functions on the whole episode, in their units: :data:`jlm_env.metrics.kinematic.UNITS`
-and, with physics, :data:`jlm_env.metrics.physical.UNITS`),
+evaluation harness's functions on the whole episode, in their units: :data:`jlm_env.metrics.kinematic.UNITS`,
+:data:`jlm_env.metrics.robustness.UNITS` and, with physics, :data:`jlm_env.metrics.physical.UNITS`),
 ``ground_truth_metrics`` (the same functions on the ground truth itself: its jitter, ground, skate) and
 ``record`` (an :class:`EpisodeRecord` with every predicted and ground-truth array).
 
@@ -44,6 +46,7 @@ from jlm_env.data.contacts import HEIGHT_LIMITS, still_threshold
 from jlm_env.envs.frame_kinematics import FrameKinematics
 from jlm_env.envs.noise import TRACKER_NAMES, TrackerNoise, apply_tracker_noise
 from jlm_env.metrics.kinematic import kinematic_metrics
+from jlm_env.metrics.robustness import CALM_DEGREES, FLIP_DEGREES, robustness_metrics, turn_angles
 from jlm_env.motion import CONTACT_JOINTS, MotionClip
 from jlm_env.pipeline import floor_of, target_frames, tracked_poses
 from jlm_env.pose import POSE_DIM, rotations_to_pose
@@ -129,7 +132,11 @@ class Episode:
 
     record: EpisodeRecord
     head: np.ndarray  # (n, 3) tracked head positions (noise included): where head alignment puts the head
+    gt_turn: (
+        np.ndarray
+    )  # (n, 22) deg each ground-truth joint turns into each frame (jlm_env.metrics.robustness)
     steps: int = 0
+    last_global: np.ndarray | None = None  # (22, 3, 3) global rotations of the last step's prediction
 
     @property
     def over(self) -> bool:
@@ -412,7 +419,8 @@ class SparseBodyTrackEnv(gym.Env):
             contacts=np.zeros((n, len(CONTACT_JOINTS)), dtype=bool),
             penetration=np.zeros(n),
         )
-        return Episode(record, head)
+        gt_turn = turn_angles(clip.global_rotations[start - 1 : stop])  # from the frame before the first
+        return Episode(record, head, gt_turn)
 
     def _tracking(self, clip: MotionClip, start: int, stop: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """What the trackers report of target frames ``start..stop-1``, noise included: the (n, 54) signal,
@@ -466,13 +474,14 @@ class SparseBodyTrackEnv(gym.Env):
             raise RuntimeError("the episode is over (truncated/terminated); call reset()")
         k = ep.steps
         local, trans, pos = self._place(self._check_action(action), ep)
+        turn = self._turn(ep)
         ep.store(local, trans, pos, *self._contacts(ep, local, trans, pos))
         errors = joint_distances(pos, ep.record.gt_positions[k])
         mpjpe = float(errors.sum() / NUM_JOINTS)  # errors.mean() without its per-call overhead
         terminated = self.terminate_mpjpe is not None and mpjpe > self.terminate_mpjpe
         truncated = not terminated and ep.over
         nxt = ep.next_frame
-        info = self._step_info(ep, k, nxt, errors, mpjpe)
+        info = self._step_info(ep, k, nxt, errors, mpjpe, turn)
         if terminated or truncated:
             info.update(self.episode_summary())
         if self.render_mode == "human":
@@ -511,11 +520,21 @@ class SparseBodyTrackEnv(gym.Env):
         low = feet[:, 2] - rec.floor_height < _FOOT_HEIGHT_LIMITS
         return low & still, float(max(0.0, rec.floor_height - pos[:, 2].min()))
 
+    def _turn(self, ep: Episode) -> np.ndarray:
+        """(22,) deg each predicted joint's global rotation turns from the previous step (0 at the first)."""
+        glob = self._kin.global_rotations
+        last, ep.last_global = ep.last_global, glob.copy()
+        if last is None:
+            return np.zeros(NUM_JOINTS)
+        return turn_angles(np.stack([last, glob]))[0]
+
     def _reward(self, mpjpe: float) -> float:
         """The frame's reward from its MPJPE (m), by ``reward``."""
         return -mpjpe if self.reward_kind == "mpjpe" else float(np.exp(-10.0 * mpjpe))
 
-    def _step_info(self, ep: Episode, k: int, nxt: int, errors: np.ndarray, mpjpe: float) -> dict[str, Any]:
+    def _step_info(
+        self, ep: Episode, k: int, nxt: int, errors: np.ndarray, mpjpe: float, turn: np.ndarray
+    ) -> dict[str, Any]:
         """The info of step ``k`` (module docstring); its tracker fields describe frame ``nxt``, the next
         observation's."""
         rec = ep.record
@@ -526,6 +545,8 @@ class SparseBodyTrackEnv(gym.Env):
             "joint_errors": errors,
             "contacts": rec.contacts[k].copy(),
             "penetration": float(rec.penetration[k]),
+            "turn": float(turn.max()),
+            "flip": bool(k > 0 and ((turn > FLIP_DEGREES) & (ep.gt_turn[k] < CALM_DEGREES)).any()),
         }
 
     # ------------------------------------------------------------------------------ observations
@@ -579,6 +600,7 @@ class SparseBodyTrackEnv(gym.Env):
             rec.floor_height,
             self.fps,
         )
+        metrics.update(robustness_metrics(rec.pred_local_rotations, rec.gt_local_rotations))
         gt_metrics, gt_replay = self._ground_truth_results(rec)
         if self.physics:
             from jlm_env.metrics.physical import physical_metrics
@@ -600,6 +622,7 @@ class SparseBodyTrackEnv(gym.Env):
                 rec.floor_height,
                 self.fps,
             )
+            gt_metrics.update(robustness_metrics(rec.gt_local_rotations, rec.gt_local_rotations))
             gt_replay = None
             if self.physics:
                 from jlm_env.metrics.physical import physical_metrics

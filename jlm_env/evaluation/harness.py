@@ -20,6 +20,7 @@ from tqdm.auto import tqdm
 
 from jlm_env.evaluation.results import GROUND_TRUTH, ClipEvaluation, RunFolder
 from jlm_env.metrics.kinematic import kinematic_metrics, per_frame_position_error, per_joint_position_error
+from jlm_env.metrics.robustness import flip_frames, robustness_metrics
 from jlm_env.motion import CONTACT_JOINTS, MotionClip
 from jlm_env.pipeline import (
     PlacedMotion,
@@ -115,6 +116,7 @@ def score(
         fps=clip.fps,
         joint_sets=joint_sets,
     )
+    metrics.update(robustness_metrics(motion.local_rotations, gt.local_rotations))
     metrics.update(physical or {})
     gt_contacts = contacts_of(clip)[1:]
     return ClipEvaluation(
@@ -127,6 +129,7 @@ def score(
         contacts_gt=_contact_strings(gt_contacts),
         contacts_pred=_contact_strings(motion_contacts(motion.joint_positions, clip)),
         timings=dict(timings or {}),
+        flip_frames=flip_frames(motion.local_rotations, gt.local_rotations),
     )
 
 

@@ -50,13 +50,25 @@ def per_joint_error_png(
     return _png(fig)
 
 
-def error_over_time_png(series: Mapping[str, Sequence[float]], fps: float, title: str) -> bytes:
-    """Mean joint position error (cm) of each frame, one line per tracker."""
+def error_over_time_png(
+    series: Mapping[str, Sequence[float]],
+    fps: float,
+    title: str,
+    flips: Mapping[str, Sequence[int]] | None = None,
+) -> bytes:
+    """Mean joint position error (cm) of each frame, one line per tracker; a tracker's flip frames
+    (``flips[name]``, :mod:`jlm_env.metrics.robustness`) are marked with crosses on its line."""
     fig = Figure(figsize=(12, 3))
     ax = fig.add_subplot()
     for k, (name, err) in enumerate(series.items()):
         err = np.asarray(err)
-        ax.plot(np.arange(len(err)) / fps, err, lw=1, label=name, color=_COLORS[k % len(_COLORS)])
+        color = _COLORS[k % len(_COLORS)]
+        ax.plot(np.arange(len(err)) / fps, err, lw=1, label=name, color=color)
+        marks = np.asarray((flips or {}).get(name, []), dtype=int)
+        if marks.size:
+            ax.plot(
+                marks / fps, err[marks], "x", color=color, ms=9, mew=2, label=f"{name}: flip ({marks.size})"
+            )
     ax.set_xlabel("time (s)")
     ax.set_ylabel("MPJPE (cm)")
     ax.set_title(title)

@@ -220,11 +220,12 @@ def build_report(
         for ev0 in evaluations[names[0]]:
             cid = ev0.clip_id
             series = {n: by[n][cid].per_frame_error for n in names if cid in by[n]}
+            flips = {n: by[n][cid].flip_frames for n in names if cid in by[n]}
             evb = by[contact_of][cid]
             parts += [
                 f"<h3 id='clip-{esc(cid)}'>{esc(cid)} ({ev0.num_frames} frames)</h3>",
                 _img(
-                    plots.error_over_time_png(series, fps, f"{cid}: error over time"),
+                    plots.error_over_time_png(series, fps, f"{cid}: error over time", flips),
                     f"{cid} error over time",
                 ),
                 _img(

@@ -24,6 +24,8 @@ import numpy as np
 from jlm_env.io_utils import atomic_write_json, atomic_write_text
 from jlm_env.metrics.kinematic import UNITS as KINEMATIC_UNITS
 from jlm_env.metrics.kinematic import mean_over_sequences
+from jlm_env.metrics.robustness import OVER_SEQUENCES
+from jlm_env.metrics.robustness import UNITS as ROBUSTNESS_UNITS
 
 GROUND_TRUTH = "_ground_truth"
 ACKNOWLEDGEMENT = (
@@ -42,6 +44,8 @@ TABLE_COLUMNS: tuple[str, ...] = (
     "Root-PE",
     "Ground",
     "Skate",
+    "Flips",
+    "MaxTurn",
     "Penetration",
     "Floating",
     "SkateRatio",
@@ -60,7 +64,7 @@ def physical_units() -> dict[str, str]:
 
 
 def all_units() -> dict[str, str]:
-    return {**KINEMATIC_UNITS, **physical_units()}
+    return {**KINEMATIC_UNITS, **ROBUSTNESS_UNITS, **physical_units()}
 
 
 def safe_name(name: str) -> str:
@@ -82,6 +86,7 @@ class ClipEvaluation:
     contacts_pred: list[str]
     timings: dict[str, float] = field(default_factory=dict)  # seconds: inference, physics
     fingerprint: str = ""  # what produced it (e.g. the weights' hash): a different one means redo
+    flip_frames: list[int] = field(default_factory=list)  # scored frames that flip (metrics.robustness)
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -95,6 +100,7 @@ class ClipEvaluation:
             "per_frame_error": [round(float(v), 4) for v in self.per_frame_error],
             "contacts_gt": self.contacts_gt,
             "contacts_pred": self.contacts_pred,
+            "flip_frames": [int(f) for f in self.flip_frames],
         }
 
     @classmethod
@@ -110,6 +116,7 @@ class ClipEvaluation:
             contacts_pred=list(d["contacts_pred"]),
             timings={k: float(v) for k, v in d.get("timings", {}).items()},
             fingerprint=str(d.get("fingerprint", "")),
+            flip_frames=[int(f) for f in d.get("flip_frames", [])],
         )
 
     def contact_array(self, which: str = "pred") -> np.ndarray:
@@ -167,8 +174,9 @@ class RunFolder:
 
 
 def aggregate(evaluations: Iterable[ClipEvaluation]) -> dict[str, float]:
-    """Unweighted mean over clips of every metric."""
-    return mean_over_sequences(ev.metrics for ev in evaluations)
+    """Unweighted mean over clips of every metric; the robustness ones are the total flips and the largest
+    turn (:data:`jlm_env.metrics.robustness.OVER_SEQUENCES`)."""
+    return mean_over_sequences((ev.metrics for ev in evaluations), OVER_SEQUENCES)
 
 
 def metrics_document(

@@ -127,14 +127,18 @@ def kinematic_metrics(
     }
 
 
-def mean_over_sequences(per_sequence: Iterable[Mapping[str, float]]) -> dict[str, float]:
-    """Unweighted mean over sequences of each metric (NaNs, e.g. jitter of a 3-frame clip, skipped)."""
+def mean_over_sequences(
+    per_sequence: Iterable[Mapping[str, float]], reducers: Mapping[str, str] | None = None
+) -> dict[str, float]:
+    """Unweighted mean over sequences of each metric (NaNs, e.g. jitter of a 3-frame clip, skipped), or
+    the ``"sum"`` / ``"max"`` named for a metric in ``reducers``."""
     rows = list(per_sequence)
     if not rows:
         return {}
-    keys = [k for k in rows[0]]
+    reduce = {"mean": np.nanmean, "sum": np.nansum, "max": np.nanmax}
     out = {}
-    for k in keys:
+    for k in rows[0]:
         vals = np.array([r[k] for r in rows if k in r], dtype=np.float64)
-        out[k] = float(np.nanmean(vals)) if np.isfinite(vals).any() else float("nan")
+        how = reduce[(reducers or {}).get(k, "mean")]
+        out[k] = float(how(vals)) if np.isfinite(vals).any() else float("nan")
     return out
