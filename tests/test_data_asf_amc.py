@@ -19,6 +19,9 @@ from jlm_env.data.retarget import (
 )
 from jlm_env.skeleton import JOINT_NAMES
 
+#: The bones whose direction ``feet="sole"`` gives up for the sole.
+FOOT_BONES = ("L_Ankle->L_Foot", "R_Ankle->R_Foot")
+
 
 def _angles_deg(A: np.ndarray, B: np.ndarray) -> np.ndarray:
     R = np.swapaxes(A, -1, -2) @ B
@@ -55,7 +58,9 @@ def test_both_trials_import_with_exact_bone_directions(
     asf_dir: Path, trial: str, frames: int, spine3: str
 ) -> None:
     """Bones driven by one source bone are exact; the ones spanning two ASF bones (thorax + a neighbour)
-    are exact only at rest and are reported, not asserted."""
+    are exact only at rest and are reported, not asserted. Under the default feet="sole" the two ankle -> toe
+    bones keep SMPL's pitch above the sole instead (tests/test_data_retarget_feet.py); feet="bone" copies
+    them too."""
     src = read_asf_amc(asf_dir / f"{trial}.amc")
     jm = cmu_asf_map(spine3)
     clip = retarget(src, jm, clip_id=trial)
@@ -63,7 +68,10 @@ def test_both_trials_import_with_exact_bone_directions(
     errors = bone_direction_errors(src, clip, jm)
     segments = {b.name: b.segments for b in mapped_bones(src, jm)}
     single = {k: v for k, v in errors.items() if segments[k] == 1}
-    assert len(single) == 15 and max(single.values()) < 1e-3
+    assert len(single) == 15 and max(v for k, v in single.items() if k not in FOOT_BONES) < 1e-3
+    assert min(single[k] for k in FOOT_BONES) > 1.0  # the sole, not the bone, sets the ankle
+    bone = bone_direction_errors(src, retarget(src, jm, feet="bone"), jm)
+    assert max(bone[k] for k in single) < 1e-3
     multi = {k for k, n in segments.items() if n > 1}
     assert multi == {
         "Spine2->Spine3" if spine3 == "lowerneck" else "Spine3->Neck",

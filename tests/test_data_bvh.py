@@ -16,9 +16,14 @@ from jlm_env.data.retarget import (
     bone_direction_errors,
     mapped_bones,
     retarget,
+    sole_errors,
+    source_soles,
 )
-from jlm_env.rotations import euler_to_matrix
+from jlm_env.rotations import Y_UP_TO_Z_UP, euler_to_matrix
 from jlm_env.skeleton import Skeleton
+
+#: The bones whose direction ``feet="sole"`` gives up for the sole.
+FOOT_BONES = ("L_Ankle->L_Foot", "R_Ankle->R_Foot")
 
 # A small two-branch BVH: custom channel orders, position channels on a non-root joint, an End Site.
 TINY = """HIERARCHY
@@ -163,15 +168,53 @@ def cmu_trials(shared_data: Path) -> dict[str, tuple]:
 
 
 def test_all_98_trials_bone_directions_within_1e_3_deg(cmu_trials) -> None:
+    """Every mapped bone copies its source direction, but for the two ankle -> toe bones under the default
+    feet="sole", which keep SMPL's pitch above the sole (their soles: the test below); feet="bone" copies
+    all 18."""
     assert len(cmu_trials) == 98
-    worst = 0.0
+    worst = worst_bone = 0.0
     for cid, (src, clip) in cmu_trials.items():
         bones = mapped_bones(src, CMU_BVH_MAP)
         assert len(bones) == 18 and all(b.segments == 1 for b in bones), cid
         errors = bone_direction_errors(src, clip, CMU_BVH_MAP)
         assert len(errors) == 18
-        worst = max(worst, max(errors.values()))
-    assert worst < 1e-3, worst
+        worst = max(worst, max(v for k, v in errors.items() if k not in FOOT_BONES))
+        bone = bone_direction_errors(src, retarget(src, CMU_BVH_MAP, feet="bone"), CMU_BVH_MAP)
+        worst_bone = max(worst_bone, max(bone.values()))
+    assert worst < 1e-3 and worst_bone < 1e-3, (worst, worst_bone)
+
+
+def test_all_98_trials_soles_align(cmu_trials) -> None:
+    """feet="sole": every SMPL heel and toe box lies as its source sole does (normal and heading, every
+    frame), and each SMPL ankle -> toe line lies in the plane of the source foot bone and sole normal at
+    SMPL's own rest pitch above the sole."""
+    rules: dict[str, int] = {}
+    for cid, (src, clip) in cmu_trials.items():
+        errors = sole_errors(src, clip, CMU_BVH_MAP)
+        assert set(errors) == {"L_Ankle", "R_Ankle", "L_Foot", "R_Foot"}, cid
+        assert max(max(e) for e in errors.values()) < 1e-3, (cid, errors)
+        idx = CMU_BVH_MAP.source_index(src)
+        src_pos, src_glob = src.forward_kinematics()
+        pos = clip.joint_positions
+        for sole in source_soles(src, CMU_BVH_MAP):
+            rules[sole.rule] = rules.get(sole.rule, 0) + 1
+            if sole.joint not in (7, 8):
+                continue
+            ankle = sole.joint
+            ours = pos[:, sole.toe] - pos[:, ankle]
+            ours /= np.linalg.norm(ours, axis=-1, keepdims=True)
+            turn = src_glob[:, idx[ankle]]
+            normal = (turn @ sole.normal) @ Y_UP_TO_Z_UP.T
+            forward = (turn @ sole.forward) @ Y_UP_TO_Z_UP.T
+            lateral = np.cross(forward, normal)
+            assert np.abs(np.sum(ours * lateral, axis=-1)).max() < 1e-9, cid  # in the foot's plane
+            rest = clip.offsets[sole.toe]
+            pitch = np.arctan2(rest[1], np.linalg.norm(rest[[0, 2]]))  # SMPL's, below its sole (< 0)
+            ours_pitch = np.arctan2(np.sum(ours * normal, axis=-1), np.sum(ours * forward, axis=-1))
+            assert np.abs(ours_pitch - pitch).max() < 1e-9, cid
+    # 99 ankles and 101 toes are fitted to their planted frames; the rest (too few plants: runs, jumps, the
+    # short walks) keep the rest rule (ankles) or their ankle's sole (toes).
+    assert rules == {"planted": 200, "shin": 97, "ankle": 95}, rules
 
 
 def test_cmu_trials_frames_and_scale(cmu_trials) -> None:

@@ -26,6 +26,7 @@ from jlm_env.data.protocols import (
 )
 from jlm_env.data.retarget import MotionImportError
 from jlm_env.motion import MotionClip
+from jlm_env.paths import CACHE_VERSION
 from jlm_env.rotations import Y_UP_TO_Z_UP
 from jlm_env.skeleton import NUM_JOINTS, Skeleton
 
@@ -134,10 +135,11 @@ def test_toy_protocol_loads_its_splits_from_its_source(toy_data: Path, tmp_path:
     train = load_split("toy-protocol", "train", data_dir=toy_data, workers=1, progress=False)
     assert [c.clip_id for c in train] == ["walk_a", "walk_b"]
     assert all(c.fps == 60.0 and c.metadata["protocol"] == "toy-protocol" for c in train)
-    assert set(DatasetIndex.load(tmp_path / "cache" / "v1" / "toy-walks").clips) == {"walk_a", "walk_b"}
+    cache = tmp_path / "cache" / CACHE_VERSION
+    assert set(DatasetIndex.load(cache / "toy-walks").clips) == {"walk_a", "walk_b"}
     test = load_split("toy-protocol", "test", data_dir=toy_data / "toy-walks", fps=30.0, progress=False)
     assert [c.clip_id for c in test] == ["walk_c"] and test[0].fps == 30.0  # data_dir is the source folder
-    assert (tmp_path / "cache" / "v1" / "toy-walks-30fps-slerp" / "walk_c.npz").is_file()
+    assert (cache / "toy-walks-30fps-slerp" / "walk_c.npz").is_file()
     (toy_data / "toy-walks" / f"walk_c{TOY}").unlink()
     with pytest.raises(FileNotFoundError, match=r"toy-protocol \(test\): 1 file\(s\) missing"):
         load_split("toy-protocol", "test", data_dir=toy_data, progress=False)

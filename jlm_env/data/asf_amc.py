@@ -514,16 +514,20 @@ def import_amc(
     fps: float = 120.0,
     spine3: str = "lowerneck",
     scale: float | None = None,
+    feet: str = "sole",
     clip_id: str | None = None,
 ) -> MotionClip:
-    """Read an ASF/AMC trial and retarget it onto SMPL-22 (default: the CMU ASF map with ``spine3``)."""
+    """Read an ASF/AMC trial and retarget it onto SMPL-22 (default: the CMU ASF map with ``spine3``);
+    ``feet`` as for :func:`jlm_env.data.retarget.retarget` ('sole', 'shin' or 'bone')."""
     src = read_asf_amc(amc_path, asf, fps, scale)
-    return retarget(src, joint_map or cmu_asf_map(spine3), skeleton, clip_id=clip_id or Path(amc_path).stem)
+    return retarget(
+        src, joint_map or cmu_asf_map(spine3), skeleton, feet=feet, clip_id=clip_id or Path(amc_path).stem
+    )
 
 
 @register_importer("asf-amc", (".amc",), "ASF/AMC trials, the .asf found beside each .amc (default: CMU's)")
 def _read_with_options(path: Path, options: ImportOptions, clip_id: str) -> MotionClip:
-    """:func:`import_amc` with the options' joint map, gender, AMC rate, Spine3 bone and scale."""
+    """:func:`import_amc` with the options' joint map, gender, AMC rate, Spine3 bone, scale and feet."""
     return import_amc(
         path,
         joint_map=options.load_joint_map(),
@@ -531,5 +535,6 @@ def _read_with_options(path: Path, options: ImportOptions, clip_id: str) -> Moti
         fps=options.amc_fps,
         spine3=options.asf_spine3,
         scale=options.scale,
+        feet=options.feet,
         clip_id=clip_id,
     )

@@ -311,6 +311,7 @@ def import_bvh(
     *,
     scale: float = CGSPEED_SCALE,
     drop_tpose: bool | None = None,
+    feet: str = "sole",
     clip_id: str | None = None,
 ) -> MotionClip:
     """Read a BVH file and retarget it onto SMPL-22 at the file's own frame rate.
@@ -320,22 +321,25 @@ def import_bvh(
         skeleton: target body (default ``Skeleton.smpl("neutral")``).
         scale: metres per BVH unit (cgspeed: 0.056444); a joint map's own ``scale`` wins.
         drop_tpose: drop frame 0 and leading all-zero frames (default: only with the cgspeed map).
+        feet: how ankles and toes are aligned, 'sole' (the SMPL soles lie as the source soles do), 'shin'
+            or 'bone' (the earlier ankle -> toe bone rule); see :mod:`jlm_env.data.retarget`.
     """
     path = Path(path)
     joint_map = joint_map or CMU_BVH_MAP
     src = read_bvh(path, scale)
     if drop_tpose if drop_tpose is not None else joint_map is CMU_BVH_MAP:
         src = trim_cgspeed(src)
-    return retarget(src, joint_map, skeleton, clip_id=clip_id or path.stem)
+    return retarget(src, joint_map, skeleton, feet=feet, clip_id=clip_id or path.stem)
 
 
 @register_importer("bvh", (".bvh",), "BVH, any skeleton with a joint map (default: the cgspeed CMU trials)")
 def _read_with_options(path: Path, options: ImportOptions, clip_id: str) -> MotionClip:
-    """:func:`import_bvh` with the options' joint map, gender and scale (default: cgspeed's)."""
+    """:func:`import_bvh` with the options' joint map, gender, scale (default: cgspeed's) and feet."""
     return import_bvh(
         path,
         options.load_joint_map(),
         Skeleton.smpl(options.gender),
         scale=options.scale or CGSPEED_SCALE,
+        feet=options.feet,
         clip_id=clip_id,
     )

@@ -344,7 +344,7 @@ def load_split(
     """The clips of one split of a protocol, at ``fps`` with floor height and contacts set.
 
     On first use the split's files are converted into ``cache`` (default ``cache_dir()/<source>``, e.g.
-    ``.cache/v1/cmu-bvh``; a suffix names a non-default rate/method/recipe/shape); later calls just load
+    ``.cache/v2/cmu-bvh``; a suffix names a non-default rate/method/recipe/shape); later calls just load
     them. ``data_dir`` (default ``$JLM_ENV_DATA`` or ``../shared/data``) holds ``cmu-bvh/`` or the AMASS
     subsets. ``recipe`` (default: the protocol's, :func:`jlm_env.recipe.recipe_for`) sets the resampling,
     the shortest clip kept, the contact rule and the AMASS body (paper: male, zero betas). Files with too few

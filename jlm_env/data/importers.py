@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from jlm_env.data.resample import MODES
-from jlm_env.data.retarget import JointMap, MotionImportError
+from jlm_env.data.retarget import FOOT_MODES, JointMap, MotionImportError
 from jlm_env.motion import MotionClip
 from jlm_env.recipe import Recipe
 
@@ -43,6 +43,8 @@ class ImportOptions:
         paper_mode: AMASS on the male model with zero betas, as the reference pipelines do.
         contacts: the floor and contact-label recipe, ``"ours"`` or ``"released"`` (:mod:`jlm_env.recipe`).
         min_frames: files with fewer frames after resampling are skipped, not imported (released: 11).
+        feet: BVH/ASF ankles and toes: 'sole' (the SMPL soles lie as the source soles do), 'shin' or
+            'bone' (the earlier ankle -> toe bone rule, for comparison); see :mod:`jlm_env.data.retarget`.
     """
 
     fps: float = 60.0
@@ -56,12 +58,15 @@ class ImportOptions:
     paper_mode: bool = False
     contacts: str = "ours"
     min_frames: int = 2
+    feet: str = "sole"
 
     def __post_init__(self) -> None:
         if self.resample not in MODES:
             raise ValueError(f"resample must be one of {MODES}, got {self.resample!r}")
         if not self.fps > 0:
             raise ValueError(f"fps must be positive, got {self.fps}")
+        if self.feet not in FOOT_MODES:
+            raise ValueError(f"feet must be one of {FOOT_MODES}, got {self.feet!r}")
         Recipe(resample=self.resample, contacts=self.contacts, min_frames=self.min_frames)  # checks them
 
     @classmethod

@@ -6,6 +6,18 @@ bone (j -> its child) onto the source rest bone (mapped joint -> mapped child); 
 rotation is ``G_smpl,j = G_src,m(j) A_j`` and the local one ``G_parent^T G_j``, so every mapped SMPL bone
 points exactly where the source bone points. The root translation is the source root position in metres
 times the leg-length ratio; the Y-up -> Z-up turn Rx(+90) goes on the root.
+
+Feet (``feet=``): aligning the ankle by its bone alone leaves the SMPL heel box tilted about 19 deg on a
+planted CMU foot (its rest frame is world-aligned while the CMU rest legs are splayed 20 deg, and its foot
+bone is flatter than SMPL's ankle -> toe line), so the capture sinks into the floor. Under ``"sole"`` (the
+default) and ``"shin"``, A_ankle and A_toe instead take the SMPL rest sole (level: normal +Y, the humanoid's
+heel and toe boxes are axis-aligned with their bottoms level; heading along the horizontal part of the
+ankle -> toe offset) onto the source foot's sole (:func:`source_soles`: normal minus the rest shin, refined
+under ``"sole"`` to the floor normal each joint sees on the clip's planted frames; heading along the source
+foot bone). The SMPL ankle -> toe line then lies in the plane of the source foot bone and sole normal, at
+SMPL's own pitch above the sole rather than the source bone's; every other mapped bone direction stays
+exact. ``"bone"`` is the earlier rule (A_ankle the minimal rotation onto the foot bone, A_toe = I), kept
+for comparison.
 """
 
 from __future__ import annotations
@@ -336,6 +348,166 @@ def _leg_length(rest: np.ndarray, pelvis: int, hip: int, knee: int, ankle: int) 
 
 UP_AXES: dict[str, np.ndarray] = {"y": Y_UP_TO_Z_UP, "z": np.eye(3)}
 
+#: How :func:`retarget` aligns ankles and toes (module docstring): ``"sole"`` (default), ``"shin"`` (the
+#: sole by the rest rule only) or ``"bone"`` (the ankle -> toe bone only, as before soles).
+FOOT_MODES: tuple[str, ...] = ("sole", "shin", "bone")
+#: (ankle, knee, toe) SMPL joints of the left and right foot.
+FEET: tuple[tuple[int, int, int], ...] = ((7, 4, 10), (8, 5, 11))
+#: The sole normal of the SMPL rest template (rest frame, Y up): its feet stand flat.
+REST_UP = np.array([0.0, 1.0, 0.0])
+
+
+def sole_frame(normal: np.ndarray, forward: np.ndarray) -> np.ndarray | None:
+    """(3, 3) rotation whose columns are a sole's forward, normal and lateral (forward x normal) axes:
+    ``forward`` made perpendicular to ``normal``. None when the two are (nearly) parallel."""
+    n = np.asarray(normal, dtype=np.float64)
+    n = n / np.linalg.norm(n)
+    f = np.asarray(forward, dtype=np.float64)
+    f = f - np.dot(f, n) * n
+    if np.linalg.norm(f) < 1e-6 * max(np.linalg.norm(forward), 1e-12):
+        return None
+    f = f / np.linalg.norm(f)
+    return np.stack([f, n, np.cross(f, n)], axis=1)
+
+
+#: Planted frames (the fit of ``feet="sole"``). A toe is planted when it moves less than 5 mm per 60 fps
+#: frame (0.3 m/s) within 3 cm of the clip's floor (the 5th percentile of still toe heights); an ankle when
+#: its toe is planted and the ankle, too, is still, within 8 cm of the floor. The floor normal a joint sees
+#: on its planted frames must lie within 20 deg of the rule it refines; the fit needs 30 such frames
+#: (0.5 s, counted at 60 fps) and takes their median.
+PLANTED_STILL = 0.005
+PLANTED_TOE_HEIGHT = 0.03
+PLANTED_ANKLE_HEIGHT = 0.08
+PLANTED_MAX_ANGLE = 20.0
+PLANTED_MIN_FRAMES = 30
+
+
+@dataclass(frozen=True)
+class Sole:
+    """The sole under one source foot joint, in the source rest frame (where every joint frame is the
+    identity, so these are also its directions in that joint's own frame).
+
+    Attributes:
+        joint: the SMPL joint it aligns: an ankle (7, 8; the heel box) or a toe (10, 11; the toe box).
+        toe: the SMPL toe joint of that foot (its ankle -> toe line gives both soles their heading).
+        normal: unit sole normal.
+        forward: the source foot bone (ankle -> toe) direction made perpendicular to ``normal``.
+        rule: where ``normal`` came from: ``"planted"`` (fitted to the floor normal the joint sees on the
+            clip's planted frames), ``"shin"`` (minus the rest shin direction), ``"up"`` (+Y: no knee in
+            the map) or, for a toe, ``"ankle"`` (its ankle's normal).
+        frames: the planted frames of the fit (0 unless ``rule == "planted"``).
+    """
+
+    joint: int
+    toe: int
+    normal: np.ndarray
+    forward: np.ndarray
+    rule: str
+    frames: int = 0
+
+
+def planted_normals(src: SourceMotion, joint_map: JointMap, up: str = "y") -> dict[int, np.ndarray]:
+    """SMPL ankle or toe joint -> (n, 3): on each of its planted frames (:data:`PLANTED_STILL` and the
+    limits beside it), the source world's up axis seen in the mapped source joint's frame: the floor
+    normal in the foot's own coordinates."""
+    idx = joint_map.source_index(src)
+    unit = joint_map.scale if joint_map.scale is not None else src.unit_scale
+    feet = [(ankle, toe) for ankle, _, toe in FEET if ankle in idx and toe in idx]
+    if not feet or src.num_frames < 2:
+        return {}
+    pos, glob = src.forward_kinematics()
+    world_up = UP_AXES[up].T @ np.array([0.0, 0.0, 1.0])
+    height = pos @ world_up * unit  # (F, J) metres
+    step = np.linalg.norm(np.diff(pos, axis=0), axis=-1) * unit * (src.fps / 60.0)
+    still = np.concatenate([step[:1], step]) < PLANTED_STILL
+    toe_heights = np.concatenate([height[still[:, idx[t]], idx[t]] for _, t in feet])
+    if toe_heights.size == 0:
+        return {}
+    floor = np.percentile(toe_heights, 5)
+    out = {}
+    for ankle, toe in feet:
+        a, t = idx[ankle], idx[toe]
+        toe_planted = still[:, t] & (height[:, t] - floor < PLANTED_TOE_HEIGHT)
+        planted = {
+            toe: toe_planted,
+            ankle: toe_planted & still[:, a] & (height[:, a] - floor < PLANTED_ANKLE_HEIGHT),
+        }
+        for j, mask in planted.items():
+            out[j] = np.einsum("nji,j->ni", glob[mask, idx[j]], world_up)  # G^T up
+    return out
+
+
+def _fit_normal(normals: np.ndarray, prior: np.ndarray, fps: float) -> tuple[np.ndarray, int] | None:
+    """(median of the planted normals within :data:`PLANTED_MAX_ANGLE` of ``prior``, renormalised; their
+    number), or None with fewer than :data:`PLANTED_MIN_FRAMES` (counted at 60 fps)."""
+    near = normals[normals @ prior > np.cos(np.radians(PLANTED_MAX_ANGLE))]
+    if len(near) * 60.0 / fps < PLANTED_MIN_FRAMES:
+        return None
+    n = np.median(near, axis=0)
+    return n / np.linalg.norm(n), len(near)
+
+
+def source_soles(src: SourceMotion, joint_map: JointMap, up: str = "y", fit: bool = True) -> list[Sole]:
+    """The soles under the ankle and toe of each source foot whose ankle and toe are both mapped.
+
+    A sole needs a second direction besides the foot bone, and the source joint frames do not give it:
+    they are all world-aligned at rest, while the CMU rest pose (BVH and ASF alike) stands on legs splayed
+    20 deg outwards, the foot turned along with the shin (in the ASF, the ankle's ``axis`` is turned by the
+    same 20 deg; the BVH keeps no axis). On the planted feet of the 98 CMU BVH trials and the two ASF/AMC
+    trials, the floor normal seen in the ankle frame lies 4 to 10 deg (median per subject and foot) from
+    minus the rest shin, and 14 to 30 deg from the rest up axis that a bone-only alignment leaves as the
+    SMPL sole normal. The rest rule is therefore: the sole is perpendicular to the rest shin (+Y without a
+    mapped knee), and the toe's sole is its ankle's. With ``fit``, each normal is refined to the median
+    floor normal that joint sees on the clip's planted frames (:func:`planted_normals`), where enough of
+    them lie within :data:`PLANTED_MAX_ANGLE` of the rule: over the CMU trials this moves an ankle's normal
+    by 5 deg (median; 3.5 to 10 for 80 % of the fitted feet) and a toe's by 9 (3 to 17), the per-subject
+    spread of the marker-derived foot frames and the toes' bend while planted."""
+    idx = joint_map.source_index(src)
+    rest = src.rest_positions()
+    seen = planted_normals(src, joint_map, up) if fit else {}
+    out = []
+    for ankle, knee, toe in FEET:
+        if ankle not in idx or toe not in idx:
+            continue
+        foot = rest[idx[toe]] - rest[idx[ankle]]
+        normal, rule = REST_UP, "up"
+        if knee in idx:
+            shin = rest[idx[ankle]] - rest[idx[knee]]
+            if np.linalg.norm(shin) > 1e-9:
+                normal, rule = -shin / np.linalg.norm(shin), "shin"
+        for j in (ankle, toe):
+            fitted = _fit_normal(seen[j], normal, src.fps) if j in seen else None
+            n, r, frames = (fitted[0], "planted", fitted[1]) if fitted else (normal, rule, 0)
+            frame = sole_frame(n, foot)
+            if frame is None:
+                raise MotionImportError(
+                    f"{src.source}: joint map {joint_map.name!r}: the foot bone of {_ALL_NAMES[ankle]} "
+                    f"({src.names[idx[ankle]]!r} -> {src.names[idx[toe]]!r}) is parallel to the "
+                    f"{_ALL_NAMES[j]} sole normal ({r}); retarget with feet='bone'"
+                )
+            out.append(Sole(j, toe, frame[:, 1], frame[:, 0], r, frames))
+            normal, rule = frame[:, 1], "ankle"  # the toe's rule: its ankle's sole
+    return out
+
+
+def smpl_sole(skeleton: Skeleton, toe: int) -> np.ndarray:
+    """(3, 3) sole frame (columns forward, normal, lateral) of an SMPL foot in its rest pose: level (normal
+    +Y; heel and toe alike), heading along the horizontal part of the ankle -> ``toe`` offset."""
+    frame = sole_frame(REST_UP, skeleton.offsets[toe])
+    if frame is None:
+        raise ValueError(f"skeleton {skeleton.name!r}: the ankle -> {JOINT_NAMES[toe]} offset is vertical")
+    return frame
+
+
+def sole_alignments(soles: list[Sole], skeleton: Skeleton) -> dict[int, np.ndarray]:
+    """A_j of the ankle and toe joints under ``feet="sole"``/``"shin"``: the rotation taking the SMPL rest
+    sole frame (:func:`smpl_sole`) onto the source sole's (forward, normal, lateral)."""
+    out = {}
+    for sole in soles:
+        theirs = np.stack([sole.forward, sole.normal, np.cross(sole.forward, sole.normal)], axis=1)
+        out[sole.joint] = theirs @ smpl_sole(skeleton, sole.toe).T
+    return out
+
 
 def retarget(
     src: SourceMotion,
@@ -344,6 +516,7 @@ def retarget(
     *,
     up: str = "y",
     scale_legs: bool = True,
+    feet: str = "sole",
     clip_id: str = "",
     metadata: dict[str, Any] | None = None,
 ) -> MotionClip:
@@ -352,10 +525,16 @@ def retarget(
     Args:
         up: the source world's up axis ('y': turned to Z-up by Rx(+90); 'z': already Z-up).
         scale_legs: multiply the root translation by SMPL leg length / source leg length.
+        feet: how ankles and toes are aligned (module docstring): 'sole' (the SMPL soles lie as the
+            source soles do, fitted to the clip's planted frames), 'shin' (the same with the rest rule only:
+            sole perpendicular to the rest shin) or 'bone' (the ankle -> toe direction copied exactly, the
+            toe's A = I: the behaviour before soles).
     """
     skeleton = skeleton or Skeleton.smpl("neutral")
     if up not in UP_AXES:
         raise ValueError(f"up must be one of {sorted(UP_AXES)}, got {up!r}")
+    if feet not in FOOT_MODES:
+        raise ValueError(f"feet must be one of {FOOT_MODES}, got {feet!r}")
     if src.num_frames == 0:
         raise MotionImportError(f"{src.source}: the motion has no frames")
     idx = joint_map.source_index(src)
@@ -372,6 +551,8 @@ def retarget(
         target = smpl_bone[bone.child]
         if target is not None:
             A[bone.joint] = rotation_between(target, rest[bone.src_child] - rest[bone.src_joint])
+    soles = source_soles(src, joint_map, up, fit=feet == "sole") if feet != "bone" else []
+    A.update(sole_alignments(soles, skeleton))
 
     src_pos, src_glob = src.forward_kinematics()
     turn = UP_AXES[up]
@@ -390,6 +571,8 @@ def retarget(
         "skeleton": skeleton.name,
         "joint_map": joint_map.name,
         "retarget_scale": s,
+        "feet": feet,
+        **({"sole_rules": {JOINT_NAMES[s.joint]: s.rule for s in soles}} if soles else {}),
         "unit_scale": unit,
         "source_fps": src.fps,
         **src.metadata,
@@ -411,7 +594,9 @@ def bone_direction_errors(
 ) -> dict[str, float]:
     """Largest angle (degrees, over frames) between each mapped SMPL bone of ``clip`` and its source bone.
 
-    ``clip`` must be the un-resampled output of :func:`retarget` for ``src``."""
+    ``clip`` must be the un-resampled output of :func:`retarget` for ``src``. Under ``feet="sole"`` the
+    ankle -> toe bones keep SMPL's pitch above the sole instead (see :func:`sole_errors`); every other
+    bone is exact."""
     if clip.num_frames != src.num_frames:
         raise ValueError(f"{src.source}: clip has {clip.num_frames} frames, source {src.num_frames}")
     hands = hand_offsets(clip.skeleton)
@@ -432,4 +617,37 @@ def bone_direction_errors(
         cross = np.linalg.norm(np.cross(ours, theirs), axis=-1)
         angle = np.degrees(np.arctan2(cross, np.sum(ours * theirs, axis=-1)))
         out[b.name] = float(angle.max())
+    return out
+
+
+def sole_errors(
+    src: SourceMotion, clip: MotionClip, joint_map: JointMap, up: str = "y", fit: bool | None = None
+) -> dict[str, tuple[float, float]]:
+    """Largest angles (degrees, over frames) between each SMPL foot joint's sole and the source sole:
+    ``{"L_Ankle": (normal, heading), ...}`` for the ankles and toes. The SMPL sole is the rest sole
+    (:func:`smpl_sole`) turned by the joint's global rotation; the source sole is :func:`source_soles`'
+    (fitted unless ``fit`` is False; default: as ``clip`` was made, i.e. not for ``feet="shin"``) turned by
+    the mapped source joint's. Zero under ``feet="sole"`` and ``"shin"`` (``clip`` the un-resampled output
+    of :func:`retarget` for ``src``); 12 to 19 deg on CMU feet under ``"bone"``."""
+    if clip.num_frames != src.num_frames:
+        raise ValueError(f"{src.source}: clip has {clip.num_frames} frames, source {src.num_frames}")
+    idx = joint_map.source_index(src)
+    _, src_glob = src.forward_kinematics()
+    glob = clip.global_rotations
+    turn = UP_AXES[up]
+
+    def angle(u: np.ndarray, v: np.ndarray) -> float:
+        cross = np.linalg.norm(np.cross(u, v), axis=-1)
+        return float(np.degrees(np.arctan2(cross, np.sum(u * v, axis=-1))).max())
+
+    out = {}
+    if fit is None:
+        fit = clip.metadata.get("feet", "sole") != "shin"
+    for sole in source_soles(src, joint_map, up, fit=fit):
+        ours = glob[:, sole.joint] @ smpl_sole(clip.skeleton, sole.toe)
+        theirs = turn @ src_glob[:, idx[sole.joint]]
+        out[JOINT_NAMES[sole.joint]] = (
+            angle(ours[..., 1], theirs @ sole.normal),
+            angle(ours[..., 0], theirs @ sole.forward),
+        )
     return out
