@@ -10,6 +10,7 @@ from pathlib import Path
 
 from jlm_env.data.dataset import DatasetIndex, ImportOptions, import_folder, sanity_figures
 from jlm_env.data.resample import MODES
+from jlm_env.data.retarget import FOOT_MODES
 from jlm_env.recipe import CONTACT_RECIPES, recipe_for
 from jlm_env.skeleton import GENDERS
 
@@ -79,6 +80,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="target SMPL skeleton for BVH/ASF input (default: %(default)s)",
     )
     imp.add_argument(
+        "--feet",
+        choices=FOOT_MODES,
+        default="sole",
+        help="BVH/ASF ankles and toes: sole (the SMPL soles lie as the source soles do), shin, or bone "
+        "(only the ankle -> toe line, the rule before v2) (default: %(default)s)",
+    )
+    imp.add_argument(
         "--asf-spine3",
         choices=("lowerneck", "thorax"),
         default="lowerneck",
@@ -133,6 +141,7 @@ def _import(args: argparse.Namespace) -> int:
         joint_map=str(args.joint_map) if args.joint_map else None,
         scale=args.scale,
         asf_spine3=args.asf_spine3,
+        feet=args.feet,
         amc_fps=args.amc_fps,
         body_model=str(args.body_model) if args.body_model else None,
     )
