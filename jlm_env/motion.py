@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 import os
+import zipfile
+import zlib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -141,6 +143,8 @@ class MotionClip:
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> MotionClip:
+        """Read a file written by :meth:`save`. A missing file raises FileNotFoundError; a damaged one
+        (truncated, not a zip, bad CRC, bad contents) raises :class:`DamagedClipError` naming it."""
         path = Path(path)
         try:
             with np.load(path, allow_pickle=False) as z:
@@ -156,5 +160,16 @@ class MotionClip:
                     source=str(z["source"]),
                     metadata=json.loads(str(z["metadata"])),
                 )
+        except FileNotFoundError:
+            raise
         except KeyError as err:
-            raise ValueError(f"{path}: not a MotionClip file (missing key {err})") from None
+            raise DamagedClipError(f"{path}: not a MotionClip file (missing key {err})") from None
+        except (zipfile.BadZipFile, zlib.error, EOFError, ValueError, TypeError, AttributeError) as err:
+            # AttributeError/TypeError: a plain .npy where an .npz belongs (no context manager, no keys).
+            raise DamagedClipError(
+                f"{path}: damaged clip file ({type(err).__name__}: {err}); delete it and import again"
+            ) from None
+
+
+class DamagedClipError(ValueError):
+    """A clip file (:meth:`MotionClip.load`) that cannot be read: truncated, corrupted or not a clip."""

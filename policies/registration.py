@@ -148,7 +148,13 @@ class LearnedTracker(TrackerRegistration):
                     f"{path}: config field(s) {sorted(unknown)} unknown to {self.model.__name__}"
                 )
             model = self.model(self.model.config_class(**ckpt["config"]))
-        result = model.load_state_dict(state, strict=False)
+        try:
+            result = model.load_state_dict(state, strict=False)
+        except RuntimeError as err:  # tensor shapes that do not fit the configuration
+            detail = " ".join(str(err).split())[:400]
+            raise ValueError(
+                f"{path}: state dict does not fit {type(model).__name__} ({spec}): {detail}"
+            ) from None
         if result.missing_keys or result.unexpected_keys:
             raise ValueError(
                 f"{path}: state dict does not match {type(model).__name__} ({spec}): "

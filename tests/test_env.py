@@ -214,6 +214,46 @@ def test_bad_actions_raise_value_error_naming_the_problem(bad, message) -> None:
         env.unwrapped.step(bad)
 
 
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ({"window": 2.5}, r"window must be a whole number >= 1, got 2.5"),
+        ({"window": "41"}, r"window must be a whole number >= 1, got '41'"),
+        ({"window": True}, r"window must be a whole number >= 1, got True"),
+        ({"physics": "no"}, r"physics must be True or False, got 'no'"),
+        ({"physics": False, "physics_residual": 1}, r"physics_residual must be True or False, got 1"),
+        ({"segment_frames": 2.5}, r"segment_frames must be a whole number >= 1 or None, got 2.5"),
+        ({"width": 480.5}, r"width must be a whole number >= 1, got 480.5"),
+        ({"fps": float("nan")}, r"fps must be a positive number, got nan"),
+        ({"terminate_mpjpe": "0.3"}, r"terminate_mpjpe must be a positive number of metres or None, got 0.3"),
+        (
+            {"physics": False, "segment_frames": 500},
+            r"segment_frames=500 is longer than every clip: the longest, 'synthetic1', has 95 frames, so "
+            r"segments of at most 94",
+        ),
+    ],
+)
+def test_constructor_refuses_non_integers_and_non_bools(kwargs: dict, message: str) -> None:
+    clips = [env_clips(1, frames=90)[0], env_clips(2, frames=95)[1]]
+    with pytest.raises(ValueError, match=message):
+        make_env(clips=clips, **kwargs)
+
+
+def test_whole_float_sizes_are_accepted_and_reset_options_must_be_whole() -> None:
+    env = make_env(physics=False, window=41.0, segment_frames=np.int64(5))
+    assert env.unwrapped.window == 41 and env.unwrapped.segment_frames == 5
+    _, info = env.reset(seed=0, options={"clip_id": "synthetic0", "num_frames": 3.0})
+    assert info["num_frames"] == 3
+    with pytest.raises(ValueError, match=r"reset option num_frames must be a whole number, got 2.7"):
+        env.reset(options={"num_frames": 2.7})
+    with pytest.raises(ValueError, match=r"reset option start_frame must be a whole number, got 1.5"):
+        env.reset(options={"start_frame": 1.5})
+    with pytest.warns(UserWarning, match=r"segment_frames=92: 1 of 2 clips are too short for it"):
+        make_env(
+            physics=False, clips=[env_clips(1, frames=90)[0], env_clips(2, frames=95)[1]], segment_frames=92
+        )
+
+
 def test_degenerate_6d_columns_do_not_crash_mujoco() -> None:
     env = make_env()
     env.reset(seed=0)

@@ -114,7 +114,7 @@ def test_aggregates_tables_and_acknowledgement(tmp_path):
     md = summary_markdown(doc)
     assert "MPJPE (cm)" in md and "Jitter (10^2 m/s^3)" in md
     assert "| ground truth |" in md and "| lag |" in md
-    assert ACKNOWLEDGEMENT in md and "causal" in md
+    assert "source of the data was not recorded" in md and ACKNOWLEDGEMENT not in md and "causal" in md
 
     rows = list(csv.DictReader(io.StringIO(per_clip_csv(evs))))
     assert len(rows) == 4 and {r["tracker"] for r in rows} == {"lag", GROUND_TRUTH}

@@ -136,9 +136,13 @@ def test_evaluate_command_end_to_end(shared_data, tmp_path, capsys):
     assert main(argv) == 0 and mp4.stat().st_size == 0
     source.write_text("tpose@sha256:older-weights")
     assert main(argv) == 0 and mp4.stat().st_size > 0 and source.read_text() == "tpose"
-    # Resuming with another mode in the same folder is refused rather than mixing numbers.
+    # Resuming with another mode in the same folder is refused rather than mixing numbers: one line, status 2.
+    capsys.readouterr()
+    assert main(argv[:-1] + ["--quiet", "--mode", "streaming"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("jlm-env evaluate: error: ") and "holds a different evaluation" in err
     with pytest.raises(RunConfigMismatch):
-        main(argv[:-1] + ["--quiet", "--mode", "streaming"])
+        main(["--debug", *argv[:-1], "--quiet", "--mode", "streaming"])  # --debug: the exception itself
 
 
 def test_streaming_and_batched_runs_agree_on_cmu(shared_data, tmp_path):

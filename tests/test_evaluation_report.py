@@ -160,7 +160,12 @@ def test_report_page(tmp_path, small_run):
     vids = [ClipVideo("synthetic4", "lag", "videos/a.mp4", "videos/a.gif", 12.0)]
     page = build_report(doc, evs, vids)
     assert page.startswith("<!DOCTYPE html>") and page.rstrip().endswith("</html>")
-    assert ACKNOWLEDGEMENT in page and "MPJPE (cm)" in page and "ground truth" in page
+    assert (
+        "was not recorded" in page
+        and ACKNOWLEDGEMENT not in page
+        and "MPJPE (cm)" in page
+        and "ground truth" in page
+    )
     assert "http://" not in page and "https://" not in page  # readable offline
     srcs = re.findall(r'<img[^>]*src="([^"]*)"', page)
     assert len(srcs) == 1 + 1 + 1 + 2 * 2  # overview, per-joint, one GIF, two plots per clip

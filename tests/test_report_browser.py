@@ -14,7 +14,7 @@ from conftest import make_synthetic_clip
 from jlm_env import pipeline
 from jlm_env.evaluation import harness, video
 from jlm_env.evaluation.report import ClipVideo, build_report
-from jlm_env.evaluation.results import ACKNOWLEDGEMENT, RunFolder, metrics_document
+from jlm_env.evaluation.results import RunFolder, metrics_document
 from test_evaluation_helpers import LagTracker
 
 CHROMIUM = "/usr/bin/chromium"
@@ -90,7 +90,14 @@ def test_report_renders_in_chromium(tmp_path):
     res = _run(chromium, tmp_path / "profile2", "--dump-dom", page.as_uri())
     dom = res.stdout
     assert "<table" in dom, res.stderr[-2000:]
-    for text in ("MPJPE (cm)", "Jitter (10^2 m/s^3)", "ground truth", "lag", ACKNOWLEDGEMENT, "synthetic7"):
+    for text in (
+        "MPJPE (cm)",
+        "Jitter (10^2 m/s^3)",
+        "ground truth",
+        "lag",
+        "was not recorded",
+        "synthetic7",
+    ):
         assert text in dom, text
     srcs = re.findall(r"<img[^>]*\ssrc=\"([^\"]*)\"", dom)
     assert len(srcs) >= 5 and all(srcs)

@@ -10,8 +10,10 @@ mean-shape table skeleton of the gender is used (with a warning). The pelvis wor
 
 from __future__ import annotations
 
+import math
 import warnings
 import zipfile
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -19,20 +21,80 @@ from typing import Any
 import numpy as np
 
 from jlm_env.data.importers import ImportOptions, register_importer
-from jlm_env.data.retarget import MotionImportError
+from jlm_env.data.retarget import MAX_FRAMES, SOURCE_FPS_RANGE, MotionImportError, check_frame_count
 from jlm_env.motion import MotionClip
 from jlm_env.rotations import axis_angle_to_matrix
 from jlm_env.skeleton import GENDERS, NUM_JOINTS, PARENTS, Skeleton
 
 BODY_MODEL_KEYS = ("v_template", "shapedirs", "J_regressor", "kintree_table")
+#: Most shape coefficients read from a motion file (AMASS: 16; SMPL-X models: up to 400).
+MAX_BETAS = 10_000
 
 
-def _load_npz(path: Path, what: str) -> dict[str, np.ndarray]:
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            return {k: z[k] for k in z.files}
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as err:
-        raise MotionImportError(f"{path}: cannot read the {what} .npz ({err})") from None
+#: Largest member read from an .npz (declared size, checked before anything is decompressed).
+MAX_MEMBER_BYTES = 2 * 2**30
+
+
+class NpzMembers:
+    """The members of an .npz, read one at a time and only on request (``np.load`` is lazy per key): an
+    unused member, however large, is never decompressed. Each read checks the member's declared shape
+    (its .npy header) against a bound before allocating, and every error names the file and the key."""
+
+    def __init__(self, path: Path, what: str) -> None:
+        self.path, self.what = path, what
+        try:
+            z = np.load(path, allow_pickle=False)
+        except (OSError, ValueError, zipfile.BadZipFile, EOFError) as err:
+            raise MotionImportError(f"{path}: cannot read the {what} .npz ({err})") from None
+        if not isinstance(z, np.lib.npyio.NpzFile):
+            raise MotionImportError(f"{path}: not an .npz archive (a single .npy array?); expected a {what}")
+        self._z = z
+        self.keys: tuple[str, ...] = tuple(z.files)
+
+    def __enter__(self) -> NpzMembers:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._z.close()
+
+    def __contains__(self, key: str) -> bool:
+        return key in self.keys
+
+    def header(self, key: str) -> tuple[tuple[int, ...], np.dtype] | None:
+        """(shape, dtype) from the member's .npy header, without reading its data (None: unknown version)."""
+        names = self._z.zip.namelist()
+        name = key + ".npy" if key + ".npy" in names else key
+        try:
+            with self._z.zip.open(name) as f:
+                version = np.lib.format.read_magic(f)
+                read = {
+                    (1, 0): np.lib.format.read_array_header_1_0,
+                    (2, 0): np.lib.format.read_array_header_2_0,
+                }
+                if version not in read:
+                    return None
+                shape, _, dtype = read[version](f)
+        except (OSError, ValueError, zipfile.BadZipFile, EOFError, zlib.error) as err:
+            raise MotionImportError(f"{self.path}: key {key!r}: cannot read its header ({err})") from None
+        return tuple(int(n) for n in shape), dtype
+
+    def read(self, key: str, max_items: int | None = None) -> np.ndarray:
+        """Member ``key``, refused (a :class:`MotionImportError`) when it declares more than ``max_items``
+        elements or :data:`MAX_MEMBER_BYTES` bytes, or when its data are damaged."""
+        head = self.header(key)
+        if head is not None:
+            shape, dtype = head
+            items = math.prod(shape)
+            size = items * dtype.itemsize
+            if (max_items is not None and items > max_items) or size > MAX_MEMBER_BYTES:
+                raise MotionImportError(
+                    f"{self.path}: key {key!r} declares shape {shape} ({size / 2**20:.0f} MiB), over the "
+                    f"bound for {self.what} files; refused before reading it"
+                )
+        try:
+            return self._z[key]
+        except (OSError, ValueError, zipfile.BadZipFile, EOFError, zlib.error) as err:
+            raise MotionImportError(f"{self.path}: key {key!r}: cannot read it ({err})") from None
 
 
 def _text(value: np.ndarray) -> str:
@@ -53,13 +115,14 @@ class BodyModel:
     @classmethod
     def load(cls, path: str | Path) -> BodyModel:
         path = Path(path)
-        z = _load_npz(path, "body model")
-        missing = [k for k in BODY_MODEL_KEYS if k not in z]
-        if missing:
-            raise MotionImportError(
-                f"{path}: body model lacks key(s) {missing} (needs {', '.join(BODY_MODEL_KEYS)})"
-            )
-        v, sd, jr, kt = (np.asarray(z[k]) for k in BODY_MODEL_KEYS)
+        with NpzMembers(path, "body model") as members:  # only the four keys needed (no posedirs, ...)
+            missing = [k for k in BODY_MODEL_KEYS if k not in members]
+            if missing:
+                raise MotionImportError(
+                    f"{path}: body model lacks key(s) {missing} (needs {', '.join(BODY_MODEL_KEYS)})"
+                )
+            z = {k: np.asarray(members.read(k)) for k in BODY_MODEL_KEYS}
+        v, sd, jr, kt = (z[k] for k in BODY_MODEL_KEYS)
         V = v.shape[0] if v.ndim == 2 else -1
         checks = [
             ("v_template", v.ndim == 2 and v.shape[1] == 3, "(V, 3)"),
@@ -116,31 +179,41 @@ def find_body_model(folder: str | Path, gender: str) -> Path:
     )
 
 
-def _pose_arrays(path: Path, z: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray, float]:
-    """(T, 22, 3) axis-angle, (T, 3) trans and the frame rate, from either AMASS variant."""
+#: Columns of an AMASS ``poses`` array: SMPL (66/72), SMPL+H (156), SMPL-X (159/165).
+POSE_WIDTHS = (66, 72, 156, 159, 165)
+
+
+def _pose_arrays(path: Path, z: NpzMembers) -> tuple[np.ndarray, np.ndarray, float]:
+    """(T, 22, 3) axis-angle, (T, 3) trans and the frame rate, from either AMASS variant (reading only
+    those keys, each bounded: at most ``MAX_FRAMES`` frames)."""
     fps_key = next((k for k in ("mocap_framerate", "mocap_frame_rate") if k in z), None)
     if fps_key is None:
         raise MotionImportError(
-            f"{path}: no frame rate (key 'mocap_framerate' or 'mocap_frame_rate'); keys: {sorted(z)}"
+            f"{path}: no frame rate (key 'mocap_framerate' or 'mocap_frame_rate'); keys: {sorted(z.keys)}"
         )
+    raw_fps = z.read(fps_key, max_items=1)
     try:
-        fps = float(z[fps_key])
-    except (TypeError, ValueError):
-        raise MotionImportError(f"{path}: key {fps_key!r} is not a number ({z[fps_key]!r})") from None
-    if not (np.isfinite(fps) and fps > 0):
-        raise MotionImportError(f"{path}: key {fps_key!r} must be a positive frame rate, got {fps}")
+        fps = float(raw_fps.reshape(-1)[0])
+    except (TypeError, ValueError, IndexError):
+        raise MotionImportError(f"{path}: key {fps_key!r} is not a number ({raw_fps!r})") from None
+    lo, hi = SOURCE_FPS_RANGE
+    if not (np.isfinite(fps) and lo <= fps <= hi):
+        raise MotionImportError(
+            f"{path}: key {fps_key!r} must be a positive frame rate of {lo:g} to {hi:g} fps, got {fps:g}"
+        )
     if "trans" not in z:
-        raise MotionImportError(f"{path}: no key 'trans' (keys: {sorted(z)})")
-    trans = np.asarray(z["trans"], dtype=np.float64)
+        raise MotionImportError(f"{path}: no key 'trans' (keys: {sorted(z.keys)})")
+    trans = np.asarray(z.read("trans", max_items=3 * MAX_FRAMES), dtype=np.float64)
     if "poses" in z:
-        poses = np.asarray(z["poses"], dtype=np.float64)
-        if poses.ndim != 2 or poses.shape[1] not in (66, 72, 156, 159, 165):
+        poses = np.asarray(z.read("poses", max_items=max(POSE_WIDTHS) * MAX_FRAMES), dtype=np.float64)
+        if poses.ndim != 2 or poses.shape[1] not in POSE_WIDTHS:
             raise MotionImportError(
                 f"{path}: key 'poses' has shape {poses.shape}, expected (T, 156) SMPL+H or (T, 165) SMPL-X"
             )
         body = poses[:, : 3 * NUM_JOINTS]
     elif "root_orient" in z and "pose_body" in z:
-        ro, pb = np.asarray(z["root_orient"], np.float64), np.asarray(z["pose_body"], np.float64)
+        ro = np.asarray(z.read("root_orient", max_items=3 * MAX_FRAMES), np.float64)
+        pb = np.asarray(z.read("pose_body", max_items=69 * MAX_FRAMES), np.float64)
         if ro.ndim != 2 or ro.shape[1] != 3:
             raise MotionImportError(f"{path}: key 'root_orient' has shape {ro.shape}, expected (T, 3)")
         if pb.ndim != 2 or pb.shape[1] not in (63, 69) or pb.shape[0] != ro.shape[0]:
@@ -150,11 +223,12 @@ def _pose_arrays(path: Path, z: dict[str, np.ndarray]) -> tuple[np.ndarray, np.n
         body = np.concatenate([ro, pb[:, :63]], axis=1)
     else:
         raise MotionImportError(
-            f"{path}: no pose: needs key 'poses' or keys 'root_orient' + 'pose_body' (keys: {sorted(z)})"
+            f"{path}: no pose: needs key 'poses' or keys 'root_orient' + 'pose_body' (keys: {sorted(z.keys)})"
         )
     T = body.shape[0]
     if T == 0:
         raise MotionImportError(f"{path}: key 'poses' has zero frames")
+    check_frame_count(str(path), T, "key 'poses': frame count")
     if trans.shape != (T, 3):
         raise MotionImportError(
             f"{path}: key 'trans' has shape {trans.shape}, expected ({T}, 3) to match the poses"
@@ -179,12 +253,16 @@ def import_amass(
         paper_mode: male model, zero betas (the reference pipelines' choice), whatever the file says.
     """
     path = Path(path)
-    z = _load_npz(path, "AMASS motion")
-    aa, trans, fps = _pose_arrays(path, z)
-    gender = _text(z["gender"]).lower() if "gender" in z else "neutral"
-    if gender not in GENDERS:
-        raise MotionImportError(f"{path}: key 'gender' is {gender!r}, expected one of {GENDERS}")
-    betas = np.asarray(z.get("betas", np.zeros(0)), dtype=np.float64).ravel()
+    with NpzMembers(path, "AMASS motion") as z:  # only the keys used are read (dmpls, marker data: never)
+        aa, trans, fps = _pose_arrays(path, z)
+        gender = _text(z.read("gender", max_items=1)).lower() if "gender" in z else "neutral"
+        if gender not in GENDERS:
+            raise MotionImportError(f"{path}: key 'gender' is {gender[:40]!r}, expected one of {GENDERS}")
+        raw_betas = z.read("betas", max_items=MAX_BETAS) if "betas" in z else np.zeros(0)
+        try:
+            betas = np.asarray(raw_betas, dtype=np.float64).ravel()
+        except (TypeError, ValueError) as err:
+            raise MotionImportError(f"{path}: key 'betas' is not numeric ({err})") from None
     if not np.isfinite(betas).all():
         raise MotionImportError(f"{path}: key 'betas' has NaN/inf")
     model_gender, model_betas = ("male", None) if paper_mode else (gender, betas)

@@ -23,7 +23,15 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from jlm_env.data.importers import ImportOptions, register_importer
-from jlm_env.data.retarget import JointMap, MotionImportError, SourceMotion, cmu_asf_map, read_text, retarget
+from jlm_env.data.retarget import (
+    SOURCE_FPS_RANGE,
+    JointMap,
+    MotionImportError,
+    SourceMotion,
+    cmu_asf_map,
+    read_text,
+    retarget,
+)
 from jlm_env.motion import MotionClip
 from jlm_env.skeleton import Skeleton
 
@@ -66,12 +74,19 @@ class AsfSkeleton:
         return INCH / self.length_unit
 
     def order(self) -> list[str]:
-        """Bone names in tree (parents first) order, root first."""
-        out, todo = [], ["root"]
+        """Bone names in tree (parents first) order, root first; a :class:`MotionImportError` naming the
+        bone when ``children`` is not a tree (:func:`read_asf` refuses those; this guards hand-built ones)."""
+        out, todo, seen = [], ["root"], {"root"}
         while todo:
             name = todo.pop(0)
             out.append(name)
-            todo.extend(self.children.get(name, []))
+            for kid in self.children.get(name, []):
+                if kid in seen:
+                    raise MotionImportError(
+                        f"{self.path}: bone {kid!r} is reached twice in :hierarchy (a cycle or two parents)"
+                    )
+                seen.add(kid)
+                todo.append(kid)
         return out
 
 
@@ -83,6 +98,33 @@ def _floats(path: Path, lineno: int, parts: list[str], what: str) -> np.ndarray:
     if not np.isfinite(values).all():
         raise MotionImportError(f"{path}: line {lineno}: {what} is not finite")
     return values
+
+
+def _check_links(
+    path: Path, line: int, parent: str, kids: list[str], parent_of: dict[str, tuple[str, int]]
+) -> None:
+    """Refuse a :hierarchy line ``parent kid ...`` that would not leave a tree: a loop back to one of the
+    parent's ancestors (or the parent itself), the root as a child, a bone given a second parent or listed
+    twice. ``parent_of`` holds the links so far (a tree: each bone one parent, no loop)."""
+    where = f"{path}: line {line}: :hierarchy"
+    if "root" in kids:
+        raise MotionImportError(f"{where} makes 'root' a child of {parent!r} (the root has no parent)")
+    chain = [parent]  # parent, its parent, ... up to the root (ends: the links so far form a tree)
+    while chain[-1] in parent_of:
+        chain.append(parent_of[chain[-1]][0])
+    for kid in kids:
+        if kid in chain:
+            loop = " -> ".join([*reversed(chain[: chain.index(kid) + 1]), kid])
+            raise MotionImportError(f"{where} makes a cycle: {loop}")
+    seen: set[str] = set()
+    for kid in kids:
+        if kid in parent_of or kid in seen:
+            first, first_line = parent_of.get(kid, (parent, line))
+            what = "lists it twice" if first == parent else f"gives it a second parent {parent!r}"
+            raise MotionImportError(
+                f"{where}: bone {kid!r} already has parent {first!r} (line {first_line}); this line {what}"
+            )
+        seen.add(kid)
 
 
 def read_asf(path: str | Path) -> AsfSkeleton:
@@ -98,6 +140,7 @@ def read_asf(path: str | Path) -> AsfSkeleton:
     }
     bones: dict[str, AsfBone] = {}
     children: dict[str, list[str]] = {}
+    parent_of: dict[str, tuple[str, int]] = {}  # bone -> (its parent, the :hierarchy line saying so)
     name = path.stem
     section = ""
     bone: dict[str, object] | None = None
@@ -234,6 +277,8 @@ def read_asf(path: str | Path) -> AsfSkeleton:
                 for n_ in [parent, *kids]:
                     if n_ != "root" and n_ not in bones:
                         raise MotionImportError(f"{path}: line {i}: hierarchy names unknown bone {n_!r}")
+                _check_links(path, i, parent, kids, parent_of)
+                parent_of.update((kid, (parent, i)) for kid in kids)
                 children.setdefault(parent, []).extend(kids)
         last_key = key
     if bone is not None:
@@ -497,9 +542,13 @@ def read_asf_amc(
     scale: float | None = None,
 ) -> SourceMotion:
     """Parse an AMC file (and its ASF, found by :func:`find_asf` when not given) into a SourceMotion."""
-    if not (isinstance(fps, (int, float)) and math.isfinite(fps) and fps > 0):
+    lo, hi = SOURCE_FPS_RANGE
+    if not (
+        isinstance(fps, (int, float)) and not isinstance(fps, bool) and math.isfinite(fps) and lo <= fps <= hi
+    ):
         raise MotionImportError(
-            f"{amc_path}: AMC files store no frame rate; fps must be a positive number, got {fps!r}"
+            f"{amc_path}: AMC files store no frame rate; fps (amc_fps, --amc-fps) must be a number of "
+            f"frames per second in {lo:g}..{hi:g}, got {fps!r}"
         )
     skel = asf if isinstance(asf, AsfSkeleton) else read_asf(asf if asf is not None else find_asf(amc_path))
     return to_source(skel, read_amc(amc_path, skel), fps, scale)

@@ -15,7 +15,15 @@ from pathlib import Path
 import numpy as np
 
 from jlm_env.data.importers import ImportOptions, register_importer
-from jlm_env.data.retarget import CMU_BVH_MAP, JointMap, MotionImportError, SourceMotion, read_text, retarget
+from jlm_env.data.retarget import (
+    CMU_BVH_MAP,
+    SOURCE_FPS_RANGE,
+    JointMap,
+    MotionImportError,
+    SourceMotion,
+    read_text,
+    retarget,
+)
 from jlm_env.motion import MotionClip
 from jlm_env.skeleton import Skeleton
 
@@ -161,7 +169,15 @@ def read_bvh(path: str | Path, scale: float = CGSPEED_SCALE) -> SourceMotion:
             f"{path}: line {m + 3}: missing or non-numeric frame time {time_txt!r}"
         ) from None
     if not (math.isfinite(frame_time) and frame_time > 0):
-        raise MotionImportError(f"{path}: line {m + 3}: frame time must be positive, got {time_txt!r}")
+        raise MotionImportError(
+            f"{path}: line {m + 3}: Frame Time must be a positive number of seconds, got {time_txt!r}"
+        )
+    lo, hi = SOURCE_FPS_RANGE
+    if not lo <= 1.0 / frame_time <= hi:
+        raise MotionImportError(
+            f"{path}: line {m + 3}: Frame Time {time_txt} s is {1.0 / frame_time:.4g} fps, outside "
+            f"{lo:g} to {hi:g} fps (Frame Time {1.0 / hi:g} to {1.0 / lo:g} s)"
+        )
     num_frames = int(frames_txt)
     if num_frames == 0:
         raise MotionImportError(f"{path}: line {m + 2}: the file has zero frames")
@@ -339,7 +355,7 @@ def _read_with_options(path: Path, options: ImportOptions, clip_id: str) -> Moti
         path,
         options.load_joint_map(),
         Skeleton.smpl(options.gender),
-        scale=options.scale or CGSPEED_SCALE,
+        scale=CGSPEED_SCALE if options.scale is None else options.scale,
         feet=options.feet,
         clip_id=clip_id,
     )

@@ -4,15 +4,54 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from collections import Counter
 from pathlib import Path
 
 from jlm_env.data.dataset import DatasetIndex, ImportOptions, import_folder, sanity_figures
 from jlm_env.data.resample import MODES
-from jlm_env.data.retarget import FOOT_MODES
+from jlm_env.data.retarget import FOOT_MODES, SOURCE_FPS_RANGE
 from jlm_env.recipe import CONTACT_RECIPES, recipe_for
 from jlm_env.skeleton import GENDERS
+
+
+def _positive_float(text: str) -> float:
+    """A finite number > 0 (argparse type: NaN, inf, 0 and negatives are refused with the value)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text!r}")
+    return value
+
+
+def _rate(text: str) -> float:
+    """A frame rate within SOURCE_FPS_RANGE (argparse type)."""
+    value = _positive_float(text)
+    lo, hi = SOURCE_FPS_RANGE
+    if not lo <= value <= hi:
+        raise argparse.ArgumentTypeError(f"must be {lo:g} to {hi:g} frames per second, got {text!r}")
+    return value
+
+
+def _whole(text: str, least: int) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if value < least:
+        raise argparse.ArgumentTypeError(f"must be at least {least}, got {text!r}")
+    return value
+
+
+def _positive_int(text: str) -> int:
+    return _whole(text, 1)
+
+
+def _min_frames(text: str) -> int:
+    return _whole(text, 2)
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -35,9 +74,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     imp.add_argument("src", type=Path, metavar="SRC", help="folder of motion files (searched recursively)")
     imp.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder")
-    imp.add_argument("--fps", type=float, default=60.0, help="target frame rate (default: %(default)s)")
+    imp.add_argument("--fps", type=_rate, default=60.0, help="target frame rate (default: %(default)s)")
     imp.add_argument(
-        "--workers", type=int, default=2, help="parallel processes, 1 = no pool (default: %(default)s)"
+        "--workers",
+        type=_positive_int,
+        default=2,
+        help="parallel processes, 1 = no pool (default: %(default)s)",
     )
     imp.add_argument(
         "--resample",
@@ -54,7 +96,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     imp.add_argument(
         "--min-frames",
-        type=int,
+        type=_min_frames,
         default=None,
         metavar="N",
         help="skip files of fewer than N frames after resampling (default: 2; 11 with --paper-mode)",
@@ -69,7 +111,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     imp.add_argument(
         "--scale",
-        type=float,
+        type=_positive_float,
         default=None,
         help="metres per BVH/ASF unit (default: cgspeed 0.056444 for BVH, 0.0254 / units.length for ASF)",
     )
@@ -94,7 +136,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     imp.add_argument(
         "--amc-fps",
-        type=float,
+        type=_rate,
         default=120.0,
         help="frame rate of AMC files, which store none (default: %(default)s)",
     )
@@ -111,6 +153,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         action="store_true",
         help="the released AvatarJLM preparation: AMASS on the male model with zero betas, stride "
         "resampling, files of <= 10 frames skipped, the released contact rule (each can be overridden)",
+    )
+    imp.add_argument(
+        "--credit",
+        default=None,
+        metavar="TEXT",
+        help="the acknowledgement or licence line this data needs (e.g. a CC BY-SA attribution); recorded "
+        "in every clip and shown in reports (default: the CMU acknowledgement for CMU folders, AMASS's for "
+        "AMASS files, else 'source not recorded')",
     )
     imp.add_argument("--no-progress", action="store_true", help="no progress bar")
     imp.set_defaults(func=_import)
@@ -142,6 +192,7 @@ def _import(args: argparse.Namespace) -> int:
         scale=args.scale,
         asf_spine3=args.asf_spine3,
         feet=args.feet,
+        credit=args.credit,
         amc_fps=args.amc_fps,
         body_model=str(args.body_model) if args.body_model else None,
     )
@@ -152,6 +203,13 @@ def _import(args: argparse.Namespace) -> int:
     except (FileNotFoundError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print(
+            f"interrupted: the clips finished so far are kept and indexed in {args.out / 'index.json'}; "
+            "run the same command again to convert the rest",
+            file=sys.stderr,
+        )
+        return 130
     print(report.summary())
     return 0 if report.ok else 1
 

@@ -9,21 +9,24 @@ module with one registration: no table or if-chain elsewhere names it.
 from __future__ import annotations
 
 import importlib
+import math
+import numbers
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from jlm_env.data.resample import MODES
-from jlm_env.data.retarget import FOOT_MODES, JointMap, MotionImportError
+from jlm_env.data.retarget import FOOT_MODES, SOURCE_FPS_RANGE, JointMap, MotionImportError
 from jlm_env.motion import MotionClip
 from jlm_env.recipe import Recipe
+from jlm_env.skeleton import GENDERS
 
 #: The modules whose import registers the built-in formats.
 BUILTIN_FORMATS: tuple[str, ...] = ("jlm_env.data.bvh", "jlm_env.data.asf_amc", "jlm_env.data.amass")
 DATA_HELP = (
     "Get the CMU trials (BVH: the cgspeed conversion; or ASF/AMC from mocap.cs.cmu.edu) or AMASS, and "
-    "pass the folder as data_dir= (CLI: --data) or set $JLM_ENV_DATA (a folder holding cmu-bvh/ "
+    "pass the folder as data_dir= (CLI: --data-dir) or set $JLM_ENV_DATA (a folder holding cmu-bvh/ "
     "and/or the AMASS subsets, e.g. CMU/, BioMotionLab_NTroje/, MPI_HDM05/)."
 )
 
@@ -43,6 +46,8 @@ class ImportOptions:
         paper_mode: AMASS on the male model with zero betas, as the reference pipelines do.
         contacts: the floor and contact-label recipe, ``"ours"`` or ``"released"`` (:mod:`jlm_env.recipe`).
         min_frames: files with fewer frames after resampling are skipped, not imported (released: 11).
+        credit: the acknowledgement or licence line the data needs (recorded in each clip, shown in reports;
+            None: by rule, :func:`jlm_env.provenance.credit_of`).
         feet: BVH/ASF ankles and toes: 'sole' (the SMPL soles lie as the source soles do), 'shin' or
             'bone' (the earlier ankle -> toe bone rule, for comparison); see :mod:`jlm_env.data.retarget`.
     """
@@ -58,15 +63,31 @@ class ImportOptions:
     paper_mode: bool = False
     contacts: str = "ours"
     min_frames: int = 2
+    credit: str | None = None
     feet: str = "sole"
 
     def __post_init__(self) -> None:
         if self.resample not in MODES:
             raise ValueError(f"resample must be one of {MODES}, got {self.resample!r}")
-        if not self.fps > 0:
-            raise ValueError(f"fps must be positive, got {self.fps}")
+        lo, hi = SOURCE_FPS_RANGE
+        for name in ("fps", "amc_fps"):
+            value = getattr(self, name)
+            if not (_is_number(value) and lo <= value <= hi):
+                raise ValueError(
+                    f"{name} must be a number of frames per second in {lo:g}..{hi:g}, got {value!r}"
+                )
+        if self.scale is not None and not (_is_number(self.scale) and self.scale > 0):
+            raise ValueError(
+                f"scale must be a positive number of metres per unit (or None), got {self.scale!r}"
+            )
         if self.feet not in FOOT_MODES:
             raise ValueError(f"feet must be one of {FOOT_MODES}, got {self.feet!r}")
+        if self.gender not in GENDERS:
+            raise ValueError(f"gender must be one of {GENDERS}, got {self.gender!r}")
+        if self.asf_spine3 not in ("lowerneck", "thorax"):
+            raise ValueError(f"asf_spine3 must be 'lowerneck' or 'thorax', got {self.asf_spine3!r}")
+        if not isinstance(self.paper_mode, bool):
+            raise ValueError(f"paper_mode must be True or False, got {self.paper_mode!r}")
         Recipe(resample=self.resample, contacts=self.contacts, min_frames=self.min_frames)  # checks them
 
     @classmethod
@@ -84,6 +105,11 @@ class ImportOptions:
     def load_joint_map(self) -> JointMap | None:
         """The map of the ``joint_map`` file (None when unset: the format's own CMU map)."""
         return JointMap.from_json(self.joint_map) if self.joint_map else None
+
+
+def _is_number(value: Any) -> bool:
+    """A finite real number (not a bool)."""
+    return isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value)
 
 
 #: ``read(path, options, clip_id)``: one file -> a clip at the file's own frame rate.

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from jlm_env.data.retarget import MAX_FRAMES, MotionImportError
 from jlm_env.motion import MotionClip
 from jlm_env.recipe import RESAMPLE_MODES as MODES
 from jlm_env.rotations import matrix_to_quat, quat_to_matrix
@@ -27,10 +28,14 @@ def slerp_quaternions(q0: np.ndarray, q1: np.ndarray, w: np.ndarray) -> np.ndarr
     return q / np.linalg.norm(q, axis=-1, keepdims=True)
 
 
+def resampled_count(num_frames: int, fps: float, target_fps: float) -> int:
+    """Frames of a ``num_frames``-frame clip at ``fps`` resampled to ``target_fps`` (slerp)."""
+    return int(np.floor((num_frames - 1) * target_fps / fps + 1e-9)) + 1
+
+
 def resample_times(num_frames: int, fps: float, target_fps: float) -> np.ndarray:
     """Source-frame positions (float indices) of the target frames: k * fps / target while <= T - 1."""
-    count = int(np.floor((num_frames - 1) * target_fps / fps + 1e-9)) + 1
-    return np.arange(count) * (fps / target_fps)
+    return np.arange(resampled_count(num_frames, fps, target_fps)) * (fps / target_fps)
 
 
 def resample_slerp(clip: MotionClip, target_fps: float = 60.0) -> MotionClip:
@@ -41,6 +46,12 @@ def resample_slerp(clip: MotionClip, target_fps: float = 60.0) -> MotionClip:
         return clip
     if clip.num_frames < 2:
         raise ValueError(f"clip {clip.clip_id}: cannot resample a clip of {clip.num_frames} frame(s)")
+    count = resampled_count(clip.num_frames, clip.fps, target_fps)
+    if count > MAX_FRAMES:  # refused before anything that size is allocated
+        raise MotionImportError(
+            f"{clip.source or clip.clip_id}: resampling {clip.num_frames} frames at {clip.fps:g} fps to "
+            f"{target_fps:g} fps would give {count} frames, over the limit of {MAX_FRAMES}"
+        )
     u = resample_times(clip.num_frames, clip.fps, target_fps)
     i0 = np.minimum(np.floor(u + 1e-9).astype(int), clip.num_frames - 2)
     w = np.clip(u - i0, 0.0, 1.0)

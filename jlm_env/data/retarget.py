@@ -22,7 +22,9 @@ for comparison.
 
 from __future__ import annotations
 
+import codecs
 import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -39,13 +41,37 @@ class MotionImportError(ValueError):
     """A motion file could not be read; the message names the file and the line, frame or key."""
 
 
+#: Frame rates a motion file may declare (Hz): outside them the file is refused, not resampled (a rate of
+#: 0.001 would otherwise ask for billions of frames).
+SOURCE_FPS_RANGE = (1.0, 1000.0)
+#: Most frames a clip may have, read or after resampling (2 million: over 9 hours at 60 fps).
+MAX_FRAMES = 2_000_000
+
+
+def check_frame_count(where: str, num_frames: int, what: str = "frame count") -> int:
+    """``num_frames``, or a :class:`MotionImportError` when it exceeds :data:`MAX_FRAMES`."""
+    if num_frames > MAX_FRAMES:
+        raise MotionImportError(f"{where}: {what} {num_frames} exceeds the limit of {MAX_FRAMES} frames")
+    return int(num_frames)
+
+
 def read_text(path: str | Path) -> list[str]:
-    """Lines of a text file (UTF-8, else Latin-1; CRLF/CR/LF all accepted)."""
+    """Lines of a text file (UTF-8, else Latin-1; a UTF-8 or UTF-16 byte-order mark is honoured and
+    dropped; CRLF/CR/LF all accepted)."""
     path = Path(path)
     try:
         raw = path.read_bytes()
     except OSError as err:
         raise MotionImportError(f"{path}: cannot read ({err.strerror})") from None
+    if raw.startswith((codecs.BOM_UTF16_LE, codecs.BOM_UTF16_BE)):
+        try:
+            return raw.decode("utf-16").splitlines()
+        except UnicodeDecodeError as err:
+            raise MotionImportError(
+                f"{path}: has a UTF-16 byte-order mark but is not UTF-16 ({err})"
+            ) from None
+    if raw.startswith(codecs.BOM_UTF8):
+        raw = raw[len(codecs.BOM_UTF8) :]
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError:
@@ -194,7 +220,12 @@ class JointMap:
                 raise MotionImportError(
                     f"{path}: key {k!r} must map to a source joint name (a string), got {v!r}"
                 )
-        if scale is not None and not (isinstance(scale, (int, float)) and scale > 0):
+        if scale is not None and not (
+            isinstance(scale, (int, float))
+            and not isinstance(scale, bool)
+            and math.isfinite(scale)
+            and scale > 0
+        ):
             raise MotionImportError(f"{path}: key 'scale' must be a positive number, got {scale!r}")
         try:
             return cls(dict(data), name=str(path), scale=None if scale is None else float(scale))
@@ -539,6 +570,10 @@ def retarget(
         raise MotionImportError(f"{src.source}: the motion has no frames")
     idx = joint_map.source_index(src)
     unit = joint_map.scale if joint_map.scale is not None else src.unit_scale
+    if not (math.isfinite(unit) and unit > 0):
+        raise MotionImportError(
+            f"{src.source}: the unit scale must be a positive number of metres, got {unit!r}"
+        )
     rest = src.rest_positions() * unit
     hands = hand_offsets(skeleton)
     smpl_bone = {

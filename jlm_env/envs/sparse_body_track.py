@@ -33,7 +33,9 @@ done step resets at once; the last step's info (metrics, record) is under ``info
 
 from __future__ import annotations
 
+import numbers
 import os
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, fields, replace
 from typing import Any
@@ -161,6 +163,28 @@ class Episode:
         self.steps = k + 1
 
 
+def _is_real(value: Any) -> bool:
+    """A finite real number (not a bool)."""
+    return (
+        isinstance(value, numbers.Real)
+        and not isinstance(value, (bool, np.bool_))
+        and bool(np.isfinite(value))
+    )
+
+
+def _whole_number(name: str, value: Any, least: int | None = None, alternative: str = "") -> int:
+    """``value`` as an int when it is a whole number (41 or 41.0, not 2.5, True or '41') of at least
+    ``least`` (None: any), else a ValueError naming ``name`` and the value."""
+    whole = (isinstance(value, numbers.Integral) and not isinstance(value, (bool, np.bool_))) or (
+        _is_real(value) and float(value).is_integer()
+    )
+    if not whole or (least is not None and int(value) < least):
+        bound = "" if least is None else f" >= {least}"
+        also = f" {alternative}" if alternative else ""
+        raise ValueError(f"{name} must be a whole number{bound}{also}, got {value!r}")
+    return int(value)
+
+
 def _box(low: float, high: float, shape: tuple[int, ...]) -> spaces.Box:
     return spaces.Box(low=np.float32(low), high=np.float32(high), shape=shape, dtype=np.float32)
 
@@ -237,22 +261,29 @@ class SparseBodyTrackEnv(gym.Env):
             raise ValueError(f"translation must be one of {TRANSLATIONS}, got {translation!r}")
         if reward not in REWARDS:
             raise ValueError(f"reward must be one of {REWARDS}, got {reward!r}")
-        if int(window) < 1:
-            raise ValueError(f"window must be >= 1 frame, got {window}")
-        if terminate_mpjpe is not None and not (np.isfinite(terminate_mpjpe) and terminate_mpjpe > 0):
+        if not (_is_real(fps) and fps > 0):
+            raise ValueError(f"fps must be a positive number, got {fps!r}")
+        window = _whole_number("window", window, 1)
+        for name, flag in (
+            ("physics", physics),
+            ("physics_residual", physics_residual),
+            ("progress", progress),
+        ):
+            if not isinstance(flag, (bool, np.bool_)):
+                raise ValueError(f"{name} must be True or False, got {flag!r}")
+        if terminate_mpjpe is not None and not (_is_real(terminate_mpjpe) and terminate_mpjpe > 0):
             raise ValueError(
                 f"terminate_mpjpe must be a positive number of metres or None, got {terminate_mpjpe}"
             )
-        if segment_frames is not None and int(segment_frames) < 1:
-            raise ValueError(f"segment_frames must be >= 1 or None, got {segment_frames}")
+        if segment_frames is not None:
+            segment_frames = _whole_number("segment_frames", segment_frames, 1, "or None")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
                 f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}"
             )
         if render_quality not in ("fast", "full"):
             raise ValueError(f"render_quality must be 'fast' or 'full', got {render_quality!r}")
-        if int(width) < 1 or int(height) < 1:
-            raise ValueError(f"render size must be positive, got {width}x{height}")
+        width, height = _whole_number("width", width, 1), _whole_number("height", height, 1)
 
         # Instance metadata: "human" only where a display exists (check_env renders every listed mode).
         self.metadata = {**type(self).metadata, "render_modes": available_render_modes()}
@@ -271,6 +302,8 @@ class SparseBodyTrackEnv(gym.Env):
         self.render_quality = render_quality
         self.clips = self._load_clips(clips, protocol, split, data_dir, progress)
         self._by_id = {c.clip_id: i for i, c in enumerate(self.clips)}
+        if self.segment_frames is not None:
+            self._check_segment_frames(self.segment_frames)
 
         self.action_dim = POSE_DIM + (3 if translation == "action" else 0)
         self.action_space = _box(-1.0, 1.0, (self.action_dim,))
@@ -324,6 +357,24 @@ class SparseBodyTrackEnv(gym.Env):
             raise ValueError("clip ids must be unique (reset(options={'clip_id': ...}) picks by id)")
         return clips
 
+    def _check_segment_frames(self, n: int) -> None:
+        """Refuse a segment length no clip holds (a clip of T frames gives at most T - 1 steps); warn about
+        the clips too short for it (a random reset landing on one raises)."""
+        longest = max(self.clips, key=lambda c: c.num_frames)
+        if n > longest.num_frames - 1:
+            raise ValueError(
+                f"segment_frames={n} is longer than every clip: the longest, {longest.clip_id!r}, has "
+                f"{longest.num_frames} frames, so segments of at most {longest.num_frames - 1} "
+                "(frame 0 only feeds velocities)"
+            )
+        short = [c.clip_id for c in self.clips if c.num_frames - 1 < n]
+        if short:
+            warnings.warn(
+                f"segment_frames={n}: {len(short)} of {len(self.clips)} clips are too short for it "
+                f"(e.g. {short[:3]}); a random reset that picks one raises",
+                stacklevel=3,
+            )
+
     def _make_observation_space(self) -> spaces.Space:
         low, high = signal_bounds()
         if self.observation_layout == "window":
@@ -360,13 +411,13 @@ class SparseBodyTrackEnv(gym.Env):
         T = self.clips[index].num_frames
         num = options.get("num_frames", None if "start_frame" in options else self.segment_frames)
         if num is not None:
-            num = int(num)
+            num = _whole_number("reset option num_frames", num)
             if not 1 <= num <= T - 1:
                 raise ValueError(
                     f"num_frames must be in 1..{T - 1} for clip {self.clips[index].clip_id!r}, got {num}"
                 )
         if "start_frame" in options:
-            start = int(options["start_frame"])
+            start = _whole_number("reset option start_frame", options["start_frame"])
         elif num is not None:
             start = int(self.np_random.integers(1, T - num + 1))
         else:

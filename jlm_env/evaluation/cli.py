@@ -18,7 +18,8 @@ from typing import Any
 
 from jlm_env.io_utils import atomic_write_text
 from jlm_env.motion import MotionClip
-from jlm_env.recipe import CONTACT_RECIPES, RESAMPLE_MODES, ROTATION_READINGS, Recipe, recipe_for
+from jlm_env.provenance import DataProvenance
+from jlm_env.recipe import CONTACT_RECIPES, OURS, RESAMPLE_MODES, ROTATION_READINGS, Recipe, recipe_for
 from jlm_env.trackers import Tracker, demo_trackers, make_tracker
 
 
@@ -39,6 +40,7 @@ class EvaluationRequest:
     videos: int = 3
     skip_missing_weights: bool = False  # demo: warn and go on without a learned tracker that has no weights
     data_dir: str | None = None
+    split_file: str | None = None  # folder:DIR protocols: the test clip ids (the rest are train)
     splits_dir: str | None = None  # AMASS protocols: folder of the split lists
     body_model: str | None = None  # AMASS: folder of SMPL-H/SMPL-X body-model .npz files
     # Overrides of the protocol's recipe (None: the protocol's default; jlm_env.recipe, docs/protocol.md).
@@ -173,9 +175,25 @@ def render_worst(
 
 
 def request_recipe(req: EvaluationRequest) -> Recipe:
-    """The protocol's default recipe with the request's overrides (:func:`jlm_env.recipe.recipe_for`)."""
+    """The protocol's default recipe with the request's overrides (:func:`jlm_env.recipe.recipe_for`). A
+    ``folder:DIR`` was prepared when it was imported: only the reading of poses can still be chosen."""
+    from jlm_env.data.dataset import FOLDER_PREFIX
     from jlm_env.data.protocols import get_protocol
 
+    if req.protocol.startswith(FOLDER_PREFIX):
+        fixed = {
+            "resample": req.resample,
+            "min_frames": req.min_frames,
+            "contacts": req.contacts,
+            "body": req.body,
+        }
+        given = [f"--{k.replace('_', '-')}" for k, v in fixed.items() if v is not None]
+        if given:
+            raise ValueError(
+                f"{', '.join(given)}: a folder's clips were prepared when it was imported; re-import it "
+                "with those options (jlm-env data import --help)"
+            )
+        return OURS.with_(rotation_reading=req.rotation_reading)
     paper = get_protocol(req.protocol, req.splits_dir).paper
     return recipe_for(
         paper,
@@ -188,35 +206,23 @@ def request_recipe(req: EvaluationRequest) -> Recipe:
 
 
 def run_evaluation(req: EvaluationRequest) -> EvaluationOutcome:
-    """The ``evaluate`` job: see the module docstring."""
+    """The ``evaluate`` job: see the module docstring. Everything the request names (protocol, recipe,
+    trackers, weights, clips) is checked before anything is written, and the run folder is held for this
+    evaluation alone (:meth:`RunFolder.lock`)."""
     import time
 
     from jlm_env.data.dataset import load_split
     from jlm_env.evaluation import harness
-    from jlm_env.evaluation.report import write_report
-    from jlm_env.evaluation.results import RunFolder, metrics_document
+    from jlm_env.evaluation.results import RunFolder
 
     if req.mode not in harness.MODES:
         raise ValueError(f"--mode must be one of {harness.MODES}, got {req.mode!r}")
+    if req.max_frames is not None and req.max_frames < 5:
+        raise ValueError(
+            f"--max-frames must be at least 5 (jitter needs 4 scored frames), got {req.max_frames}"
+        )
     t0 = time.perf_counter()
     recipe = request_recipe(req)
-    root = Path(req.out)
-    run = RunFolder(root)
-    names = [t.name if isinstance(t, Tracker) else t for t in req.trackers]
-    run.check_config(
-        {
-            "protocol": req.protocol,
-            "split": req.split,
-            "mode": req.mode,
-            "physics": req.physics,
-            "joint_sets": req.joint_sets,
-            "max_frames": req.max_frames,
-            "trackers": names,
-            "clips": list(req.clips) if req.clips else None,
-            "recipe": asdict(recipe),
-            "body_model": req.body_model,
-        }
-    )
     trackers, skipped = build_trackers(
         req.trackers, req.weights, req.device, req.skip_missing_weights, req.bf16
     )
@@ -230,9 +236,51 @@ def run_evaluation(req: EvaluationRequest) -> EvaluationOutcome:
         splits_dir=req.splits_dir,
         body_model=req.body_model,
         recipe=recipe,
+        split_file=req.split_file,
     )
+    if req.protocol.startswith("folder:"):
+        recipe = clips.recipe.with_(rotation_reading=recipe.rotation_reading)  # as the folder was imported
+    provenance = DataProvenance.of(req.protocol, clips, clips.import_options)
     skipped_short = list(clips.skipped_short)
     clips = select_clips(clips, req.clips, req.max_frames)
+    run = RunFolder(Path(req.out))
+    with run.lock():
+        run.check_config(
+            {
+                "protocol": req.protocol,
+                "split": req.split,
+                "mode": req.mode,
+                "physics": req.physics,
+                "joint_sets": req.joint_sets,
+                "max_frames": req.max_frames,
+                "trackers": list(trackers),
+                "clips": list(req.clips) if req.clips else None,
+                "recipe": asdict(recipe),
+                "body_model": req.body_model,
+            }
+        )
+        return _evaluate(req, run, recipe, trackers, skipped, clips, skipped_short, provenance, t0)
+
+
+def _evaluate(
+    req: EvaluationRequest,
+    run: Any,
+    recipe: Recipe,
+    trackers: dict[str, Tracker],
+    skipped: dict[str, str],
+    clips: list[MotionClip],
+    skipped_short: list[str],
+    provenance: DataProvenance,
+    t0: float,
+) -> EvaluationOutcome:
+    """Score, aggregate, render and report a checked request (:func:`run_evaluation`)."""
+    import time
+
+    from jlm_env.evaluation import harness
+    from jlm_env.evaluation.report import write_report
+    from jlm_env.evaluation.results import metrics_document
+
+    root = run.root
     physics = harness.PhysicsJudge() if req.physics else None
     prints = {name: tracker.fingerprint for name, tracker in trackers.items()}
     evaluations = harness.evaluate_clips(
@@ -284,6 +332,7 @@ def run_evaluation(req: EvaluationRequest) -> EvaluationOutcome:
             "recipe": asdict(recipe),
             "skipped_short": skipped_short,
             "fk_skeletons": fk_skeletons,
+            "data": asdict(provenance),
             "precision": "bf16" if req.bf16 else "fp32",
             "frames": sum(len(c) - 1 for c in clips),
             "timings_s": {
@@ -333,6 +382,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         videos=args.videos,
         data_dir=args.data_dir,
         splits_dir=args.splits_dir,
+        split_file=args.split_file,
         body_model=args.body_model,
         body="true-shape" if args.true_shape else None,
         resample=args.resample,
@@ -413,6 +463,15 @@ def _cmd_trackers(args: argparse.Namespace) -> int:
     return 0
 
 
+def _protocol_help() -> str:
+    from jlm_env.data.protocols import available_protocols
+
+    return (
+        f"one of {', '.join(available_protocols())}, or folder:DIR for the clips of a folder written by "
+        "`jlm-env data import` (default: %(default)s)"
+    )
+
+
 def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--data-dir", default=None, help="motion data folder (default: $JLM_ENV_DATA or ../shared/data)"
@@ -435,8 +494,15 @@ def register(subparsers: Any) -> None:
         help="tracker spec (NAME[:CONFIG] of a registered tracker, see `jlm-env trackers`, or "
         "package.module:NAME); repeat",
     )
-    p.add_argument("--protocol", default="cmu-sample")
-    p.add_argument("--split", default="test")
+    p.add_argument("--protocol", default="cmu-sample", metavar="NAME", help=_protocol_help())
+    p.add_argument("--split", default="test", choices=("test", "train", "all"), help="default: test")
+    p.add_argument(
+        "--split-file",
+        default=None,
+        metavar="F",
+        help="folder:DIR protocols: a file of test clip ids, one a line (the rest are train; without it "
+        "every 5th clip, sorted by id, is test)",
+    )
     p.add_argument(
         "--mode",
         choices=("batched", "streaming"),
@@ -521,7 +587,7 @@ def register(subparsers: Any) -> None:
     p.add_argument("clip", help="clip id, e.g. 09_10")
     p.add_argument("--tracker", default="tpose")
     p.add_argument("--weights", default=None)
-    p.add_argument("--protocol", default="cmu-sample")
+    p.add_argument("--protocol", default="cmu-sample", metavar="NAME", help=_protocol_help())
     p.add_argument("--out", default=None, help="FILE.mp4 (default results/render/CLIP_TRACKER.mp4)")
     p.add_argument("--gif", action="store_true", help="also write FILE.gif")
     p.add_argument("--seconds", type=float, default=10.0, help="length: the worst N seconds of the clip")

@@ -39,13 +39,38 @@ MODES: tuple[str, ...] = ("batched", "streaming")
 # ----------------------------------------------------------------------------------------- pipeline
 
 
-def predict_batched(tracker: Tracker, signals: np.ndarray) -> np.ndarray:
-    """(N, 54) -> (N, 132) with one ``predict`` call on a freshly reset tracker."""
-    tracker.reset()
-    poses = np.asarray(tracker.predict(np.asarray(signals, dtype=np.float32)), dtype=np.float32)
-    if poses.shape != (len(signals), 132):
-        raise ValueError(f"tracker.predict returned {poses.shape}, expected ({len(signals)}, 132)")
+class TrackerOutputError(ValueError):
+    """A tracker's output cannot be scored (wrong shape, NaN or inf): never scored as if it were a pose."""
+
+
+def check_poses(
+    poses: np.ndarray, expected_frames: int, tracker: str, clip_id: str, first_frame: int = 0
+) -> np.ndarray:
+    """``poses`` as (N, 132) float32, or a :class:`TrackerOutputError` naming the tracker, the clip and the
+    first bad frame (``first_frame`` + its row; a non-finite pose would otherwise be read as some rotation
+    and scored)."""
+    poses = np.asarray(poses, dtype=np.float32)
+    if poses.shape != (expected_frames, 132):
+        raise TrackerOutputError(
+            f"tracker {tracker!r} on clip {clip_id}: predicted {poses.shape}, "
+            f"expected ({expected_frames}, 132)"
+        )
+    bad = ~np.isfinite(poses).all(axis=1)
+    if bad.any():
+        frame = first_frame + int(np.argmax(bad))
+        raise TrackerOutputError(
+            f"tracker {tracker!r} on clip {clip_id}: non-finite pose (NaN/inf) at predicted frame {frame}; "
+            "nothing is scored for it"
+        )
     return poses
+
+
+def predict_batched(tracker: Tracker, signals: np.ndarray, clip_id: str = "?") -> np.ndarray:
+    """(N, 54) -> (N, 132) with one ``predict`` call on a freshly reset tracker, checked
+    (:func:`check_poses`)."""
+    tracker.reset()
+    poses = tracker.predict(np.asarray(signals, dtype=np.float32))
+    return check_poses(poses, len(signals), getattr(tracker, "name", type(tracker).__name__), clip_id)
 
 
 def predict_streaming(tracker: Tracker, clip: MotionClip) -> np.ndarray:
@@ -61,8 +86,10 @@ def predict_streaming(tracker: Tracker, clip: MotionClip) -> np.ndarray:
         obs, _ = env.reset(seed=0)
         actions = []
         done = False
+        name = getattr(tracker, "name", type(tracker).__name__)
         while not done:
-            action = np.asarray(tracker.act(np.asarray(obs, dtype=np.float32)), dtype=np.float32)
+            action = tracker.act(np.asarray(obs, dtype=np.float32))
+            action = check_poses(np.asarray(action)[None], 1, name, clip.clip_id, len(actions))[0]
             actions.append(action)
             obs, _, terminated, truncated, _ = env.step(action)
             done = bool(terminated or truncated)
@@ -77,7 +104,7 @@ def predict(tracker: Tracker, clip: MotionClip, mode: str = "batched") -> tuple[
         raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
     t0 = time.perf_counter()
     poses = (
-        predict_batched(tracker, clip_signals(clip))
+        predict_batched(tracker, clip_signals(clip), clip.clip_id)
         if mode == "batched"
         else predict_streaming(tracker, clip)
     )

@@ -16,10 +16,10 @@ import numpy as np
 from jlm_env.evaluation import plots
 from jlm_env.evaluation.harness import CONTACT_LABELS
 from jlm_env.evaluation.results import (
-    ACKNOWLEDGEMENT,
     GROUND_TRUTH,
     ClipEvaluation,
     best_tracker,
+    credit_lines,
     header_label,
     inference_protocol,
     table_columns,
@@ -240,7 +240,8 @@ def build_report(
                     f"{cid} contacts",
                 ),
             ]
-    parts.append(f"<footer>{esc(ACKNOWLEDGEMENT)}</footer></body></html>")
+    credits = "".join(f"<p>{esc(line)}</p>" for line in credit_lines(doc))
+    parts.append(f"<footer>{credits}</footer></body></html>")
     return "\n".join(parts)
 
 

@@ -10,12 +10,14 @@ Layout of ``results/NAME``:
 from __future__ import annotations
 
 import csv
+import fcntl
 import io
 import json
 import math
 import re
-from collections.abc import Iterable, Mapping
-from dataclasses import dataclass, field
+from collections.abc import Iterable, Iterator, Mapping
+from contextlib import contextmanager
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -26,12 +28,11 @@ from jlm_env.metrics.kinematic import UNITS as KINEMATIC_UNITS
 from jlm_env.metrics.kinematic import mean_over_sequences
 from jlm_env.metrics.robustness import OVER_SEQUENCES
 from jlm_env.metrics.robustness import UNITS as ROBUSTNESS_UNITS
+from jlm_env.provenance import CMU_ACKNOWLEDGEMENT
+from jlm_env.recipe import OURS
 
 GROUND_TRUTH = "_ground_truth"
-ACKNOWLEDGEMENT = (
-    "The data used in this project was obtained from mocap.cs.cmu.edu. "
-    "The database was created with funding from NSF EIA-0196217."
-)
+ACKNOWLEDGEMENT = CMU_ACKNOWLEDGEMENT  # shown only when CMU clips were used (jlm_env.provenance)
 #: Columns of the summary table, in order: the paper's, then our physical ones.
 TABLE_COLUMNS: tuple[str, ...] = (
     "MPJRE",
@@ -109,7 +110,7 @@ class ClipEvaluation:
             tracker=str(d["tracker"]),
             clip_id=str(d["clip_id"]),
             num_frames=int(d["num_frames"]),
-            metrics={k: float(v) for k, v in d["metrics"].items()},
+            metrics={k: math.nan if v is None else float(v) for k, v in d["metrics"].items()},  # null: NaN
             per_joint_error=[float(v) for v in d["per_joint_error"]],
             per_frame_error=[float(v) for v in d["per_frame_error"]],
             contacts_gt=list(d["contacts_gt"]),
@@ -125,8 +126,27 @@ class ClipEvaluation:
         return np.array([[c == "1" for c in r] for r in rows], dtype=bool).T
 
 
-class RunConfigMismatch(RuntimeError):
-    """The run folder holds results of a different protocol / split / mode."""
+class RunConfigMismatch(ValueError):
+    """The run folder holds results of a different protocol / split / mode / recipe."""
+
+
+class RunFolderBusy(RuntimeError):
+    """Another evaluation is writing the run folder."""
+
+
+#: run.json keys that must agree for results to be reused, and the meaning of a key missing from an older
+#: run.json (written before the recipe and body models were recorded: ours, none).
+RUN_KEYS: tuple[str, ...] = (
+    "protocol",
+    "split",
+    "mode",
+    "physics",
+    "joint_sets",
+    "max_frames",
+    "recipe",
+    "body_model",
+)
+RUN_KEYS_BEFORE: dict[str, Any] = {"recipe": asdict(OURS), "body_model": None}
 
 
 @dataclass(frozen=True)
@@ -152,18 +172,42 @@ class RunFolder:
         return atomic_write_json(self.clip_path(ev.tracker, ev.clip_id), ev.to_json())
 
     def check_config(self, config: Mapping[str, Any]) -> None:
-        """Write run.json, or check that the existing one describes the same evaluation."""
+        """Write run.json, or check that the existing one describes the same evaluation (a run.json written
+        before a key existed is read with that key's old meaning, :data:`RUN_KEYS_BEFORE`)."""
         path = self.root / "run.json"
-        keys = ("protocol", "split", "mode", "physics", "joint_sets", "max_frames")
         if path.exists():
-            old = json.loads(path.read_text())
-            diff = {k: (old.get(k), config.get(k)) for k in keys if old.get(k) != config.get(k)}
-            if diff:
+            try:
+                old = json.loads(path.read_text())
+            except json.JSONDecodeError as err:
                 raise RunConfigMismatch(
-                    f"{self.root} holds a different evaluation ({', '.join(f'{k}: {a!r} there, {b!r} now' for k, (a, b) in diff.items())}); "  # noqa: E501
-                    "use another --out folder"
+                    f"{path} is not valid JSON ({err}); remove it or use another --out"
+                ) from None
+            was = {k: old.get(k, RUN_KEYS_BEFORE.get(k)) for k in RUN_KEYS}
+            now = {k: config.get(k, RUN_KEYS_BEFORE.get(k)) for k in RUN_KEYS}
+            diff = {k: (was[k], now[k]) for k in RUN_KEYS if was[k] != now[k]}
+            if diff:
+                what = ", ".join(f"{k}: {a!r} there, {b!r} now" for k, (a, b) in diff.items())
+                raise RunConfigMismatch(
+                    f"{self.root} holds a different evaluation ({what}); use another --out folder"
                 )
         atomic_write_json(path, dict(config))
+
+    @contextmanager
+    def lock(self) -> Iterator[None]:
+        """Hold the folder for one evaluation: a second one writing into it at the same time would mix their
+        results (the aggregates of one would drop the other's trackers), so it is refused."""
+        self.root.mkdir(parents=True, exist_ok=True)
+        with open(self.root / ".lock", "a") as f:
+            try:
+                fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                raise RunFolderBusy(
+                    f"{self.root} is in use by another evaluation; wait for it to finish or use another --out"
+                ) from None
+            try:
+                yield
+            finally:
+                fcntl.flock(f, fcntl.LOCK_UN)
 
     # ------------------------------------------------------------------------------------ aggregates
     def write_aggregates(self, doc: dict[str, Any], evaluations: Mapping[str, list[ClipEvaluation]]) -> None:
@@ -297,5 +341,19 @@ def summary_markdown(doc: Mapping[str, Any]) -> str:
     lines += ["", inference_protocol(doc), ""]
     if doc.get("notes"):
         lines += [f"- {note}" for note in doc["notes"]] + [""]
-    lines += [ACKNOWLEDGEMENT, ""]
+    data = doc.get("data") or {}
+    if data:
+        lines.append(
+            f"Data: {data['source']}, {data['clips']} clips, {data['frames']} frames, "
+            f"content sha256 {data['content_sha256']}."
+        )
+        lines.append("")
+    lines += [*credit_lines(doc), ""]
     return "\n".join(lines)
+
+
+def credit_lines(doc: Mapping[str, Any]) -> list[str]:
+    """The acknowledgements and licences of the data a run used (``doc["data"]["credits"]``), or a line
+    saying that its source was not recorded."""
+    credits = (doc.get("data") or {}).get("credits")
+    return list(credits) if credits else ["The source of the data was not recorded with these results."]

@@ -128,12 +128,44 @@ def comparison_frames(
         r.close()
 
 
-def _atomic_video(path: Path, write: Callable[[Path], None]) -> Path:
+class VideoWriteError(OSError):
+    """A video could not be written whole (disk full, encoder failure): nothing is put in its place."""
+
+
+def _frames_in(path: Path) -> int:
+    """Frames of a written MP4 or GIF, read back from the file (a truncated file has fewer, or none)."""
+    if path.suffix.lower() == ".gif":
+        from PIL import Image
+
+        with Image.open(path) as im:
+            return int(getattr(im, "n_frames", 1))
+    import imageio_ffmpeg
+
+    return int(imageio_ffmpeg.count_frames_and_secs(str(path))[0])
+
+
+def _atomic_video(path: Path, write: Callable[[Path], int]) -> Path:
+    """Write a video to a temporary file beside ``path`` (``write`` returns the frames it wrote), check
+    that the file holds them all, then rename it over ``path``: a full disk or a failing encoder leaves the
+    previous file (or none), never a truncated one reported as written."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=path.suffix)
     os.close(fd)
     try:
-        write(Path(tmp))
+        expected = write(Path(tmp))
+        with open(tmp, "rb+") as f:
+            os.fsync(f.fileno())  # a full disk fails here rather than later
+        try:
+            found = _frames_in(Path(tmp))
+        except Exception as err:  # noqa: BLE001 - any unreadable file is a failed write
+            raise VideoWriteError(
+                f"{path}: the written video is unreadable ({err}); nothing was saved"
+            ) from err
+        gif_merged = path.suffix.lower() == ".gif" and 1 <= found <= expected  # GIFs merge repeated frames
+        if found != expected and not gif_merged:
+            raise VideoWriteError(
+                f"{path}: {found} of {expected} frames were written (disk full?); nothing was saved"
+            )
         os.chmod(tmp, 0o644)  # mkstemp makes files private; a video is meant to be shared
         os.replace(tmp, path)
     except BaseException:
@@ -145,7 +177,8 @@ def _atomic_video(path: Path, write: Callable[[Path], None]) -> Path:
 def write_mp4(path: str | os.PathLike, frames: Iterable[np.ndarray], fps: float) -> Path:
     """H.264 MP4 (yuv420p, plays in browsers) of uint8 RGB frames whose sides are multiples of 16."""
 
-    def write(tmp: Path) -> None:
+    def write(tmp: Path) -> int:
+        count = 0
         with imageio.get_writer(
             tmp,
             format="FFMPEG",
@@ -157,6 +190,8 @@ def write_mp4(path: str | os.PathLike, frames: Iterable[np.ndarray], fps: float)
         ) as w:
             for f in frames:
                 w.append_data(f)
+                count += 1
+        return count
 
     return _atomic_video(Path(path), write)
 
@@ -166,9 +201,12 @@ def write_gif(path: str | os.PathLike, frames: Iterable[np.ndarray], fps: float,
     small = [np.ascontiguousarray(f[::scale, ::scale]) for f in frames]
     if not small:
         raise ValueError(f"{path}: no frames to write")
-    return _atomic_video(
-        Path(path), lambda tmp: imageio.mimsave(tmp, small, format="GIF", duration=1000.0 / fps, loop=0)
-    )
+
+    def write(tmp: Path) -> int:
+        imageio.mimsave(tmp, small, format="GIF", duration=1000.0 / fps, loop=0)
+        return len(small)
+
+    return _atomic_video(Path(path), write)
 
 
 def render_comparison(
