@@ -15,6 +15,7 @@ from importlib import metadata
 CORE_SUBCOMMANDS: tuple[str, ...] = (
     "jlm_env.data.cli",  # data import / data info
     "jlm_env.evaluation.cli",  # evaluate / render / demo
+    "jlm_env.live.cli",  # serve / stream
 )
 ENTRY_POINT_GROUP = "jlm_env.commands"
 

@@ -196,11 +196,19 @@ class AlternatingEncoder(nn.Module):
         y = layer_forward(self.STB[i], x.reshape(B * W, N, D)).reshape(B, W, N, D)
         return torch.cat([y[:, :, :-1], ref[:, :, None]], dim=2)
 
-    def temporal(self, i: int, x: torch.Tensor, ref: torch.Tensor, last_only: bool = False) -> torch.Tensor:
-        """(B, W, 45, D) -> (B, W, 45, D), or (B, 1, 45, D) for the last frame only."""
+    def temporal(
+        self,
+        i: int,
+        x: torch.Tensor,
+        ref: torch.Tensor,
+        last_only: bool = False,
+        key_bias: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """(B, W, 45, D) -> (B, W, 45, D), or (B, 1, 45, D) for the last frame only; ``key_bias``
+        (1, 1, 1, W) hides frames from the attention (``policies.layers.encoder_layer_forward``)."""
         B, W, N, D = x.shape
         seq = x[:, :, :-1].permute(0, 2, 1, 3).reshape(B * (N - 1), W, D)
-        y = layer_forward(self.TTB[i], seq, last_only)
+        y = encoder_layer_forward(self.TTB[i].layers[0], seq, last_only, key_bias)
         y = y.reshape(B, N - 1, -1, D).permute(0, 2, 1, 3)
         return torch.cat([y, ref[:, -y.shape[1] :, None]], dim=2)
 

@@ -10,12 +10,17 @@ from torch import nn
 
 
 def encoder_layer_forward(
-    layer: nn.TransformerEncoderLayer, x: torch.Tensor, last_only: bool = False
+    layer: nn.TransformerEncoderLayer,
+    x: torch.Tensor,
+    last_only: bool = False,
+    key_bias: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """A post-norm ``nn.TransformerEncoderLayer`` (ReLU, batch_first) on (N, L, D), written out: the same
     numbers as ``layer(x)``, but faster on CPU for many short sequences than PyTorch's fused path.
     ``last_only``: the output at the last position only, (N, 1, D), attending to all L positions: what a
-    causal tracker needs from the last layer of a window."""
+    causal tracker needs from the last layer of a window. ``key_bias``: added to the attention logits,
+    broadcast to (N, H, L_query, L): a large negative value hides a position (fixed-size windows that are
+    not full yet, as in ``policies.export_onnx``)."""
     if layer.norm_first:
         raise ValueError("encoder_layer_forward: only post-norm layers (norm_first=False)")
     attn = layer.self_attn
@@ -30,16 +35,20 @@ def encoder_layer_forward(
         q_in = x
         q, k, v = F.linear(x, w, b).chunk(3, dim=-1)
     heads = lambda t: t.reshape(N, t.shape[1], H, D // H).transpose(1, 2)  # noqa: E731
-    a = attention(heads(q), heads(k), heads(v), attn.dropout if layer.training else 0.0)
+    a = attention(heads(q), heads(k), heads(v), attn.dropout if layer.training else 0.0, key_bias)
     a = attn.out_proj(a.transpose(1, 2).reshape(N, q_in.shape[1], D))
     h = layer.norm1(q_in + layer.dropout1(a))
     return layer.norm2(h + layer.dropout2(layer.linear2(layer.dropout(layer.activation(layer.linear1(h))))))
 
 
-def attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, dropout: float) -> torch.Tensor:
-    """Softmax attention (N, H, L, dh). Small heads use explicit batched products, which beat PyTorch's
-    fused CPU kernel on many short sequences; wide heads use the fused kernel."""
+def attention(
+    q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, dropout: float, bias: torch.Tensor | None = None
+) -> torch.Tensor:
+    """Softmax attention (N, H, L, dh), ``bias`` added to the logits. Small heads use explicit batched
+    products, which beat PyTorch's fused CPU kernel on many short sequences; wide heads use the fused
+    kernel."""
     if q.shape[-1] >= 32 or q.is_cuda:
-        return F.scaled_dot_product_attention(q, k, v, dropout_p=dropout)
-    w = torch.softmax((q * q.shape[-1] ** -0.5) @ k.transpose(-1, -2), dim=-1)
+        return F.scaled_dot_product_attention(q, k, v, attn_mask=bias, dropout_p=dropout)
+    logits = (q * q.shape[-1] ** -0.5) @ k.transpose(-1, -2)
+    w = torch.softmax(logits if bias is None else logits + bias, dim=-1)
     return F.dropout(w, dropout, training=dropout > 0) @ v

@@ -1,0 +1,139 @@
+"""Live tracking: end-to-end latency (client send -> body received) over loopback, several clients at once,
+and onnxruntime against PyTorch per frame (docs/live.md).
+
+* ``tracker_ms``: ``act`` per frame alone, one thread: PyTorch ``jlm:small`` and its ONNX export run by
+  onnxruntime (``policies.onnx_tracker``), same frames; goal: onnxruntime no slower.
+* ``latency_90hz``: ``jlm-env serve`` in a subprocess pinned to one core (tracker work on its event loop,
+  one intra-op thread), one client (this process, on the other core) streaming a clip at 90 Hz in real
+  time; p50/p90/p99/max in ms; goal p50 <= 6 ms, p99 <= 15 ms. With the PyTorch tracker and the ONNX one.
+* ``four_clients_60hz``: four clients at 60 Hz each at once, the server on every core (a worker thread per
+  core); ``missed`` counts frames whose body did not come back within one frame period (16.7 ms) or at
+  all; goal: none.
+
+Each case also records the server's own work per frame from its ``/stats`` (parse, session, tracker,
+reply; wall and CPU ms of its thread) and the tracker's CPU ms: on a machine that others load, CPU time is
+what the server costs, and the wall-clock latency shows the contention on top (``load_average_1min``).
+
+Everything talks to 127.0.0.1; every stream is a bounded clip with timeouts. ``python -m bench live``;
+``JLM_BENCH_LIVE_SECONDS`` sets the clip length (default 10 s).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import statistics
+import tempfile
+import time
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+
+from bench.common import write_result
+from jlm_env.live.client import Replay, load_clip, replay_messages, stream, summary
+from jlm_env.pipeline import clip_signals
+from jlm_env.trackers import make_tracker
+
+SECONDS = float(os.environ.get("JLM_BENCH_LIVE_SECONDS", "10"))
+
+
+def bench_clip():
+    """CMU 07_05 (a walk) when the data is there, else a synthetic clip."""
+    try:
+        clip, name = load_clip("07_05"), "CMU 07_05"
+    except (ValueError, FileNotFoundError):
+        from tests.conftest import make_synthetic_clip
+
+        clip, name = make_synthetic_clip(int(SECONDS * 60) + 1), "synthetic"
+    while clip.num_frames < SECONDS * clip.fps + 1:  # loop a short clip: back and forth keeps it smooth
+        clip = clip.with_(
+            root_translation=np.concatenate([clip.root_translation, clip.root_translation[::-1]]),
+            local_rotations=np.concatenate([clip.local_rotations, clip.local_rotations[::-1]]),
+            contacts=None,
+        )
+    return clip[: int(SECONDS * clip.fps) + 1], name
+
+
+def per_frame_ms(tracker, signals: np.ndarray) -> dict[str, float]:
+    """Wall and CPU (this thread's) ms of ``act`` per frame, median and mean."""
+    tracker.reset()
+    tracker.prime(signals[: tracker.window])
+    wall, cpu = [], []
+    for f in signals[tracker.window :]:
+        w0, c0 = time.perf_counter(), time.thread_time()
+        tracker.act(f)
+        wall.append((time.perf_counter() - w0) * 1e3)
+        cpu.append((time.thread_time() - c0) * 1e3)
+    return {
+        "wall_p50": round(statistics.median(wall), 3),
+        "wall_mean": round(statistics.fmean(wall), 3),
+        "cpu_p50": round(statistics.median(cpu), 3),
+    }
+
+
+def server_stats(url: str) -> dict:
+    """The server's ``/stats`` (its own work per frame, wall and CPU ms)."""
+    http = url.replace("ws://", "http://").rsplit("/", 1)[0] + "/stats"
+    opener = urllib.request.build_opener(urllib.request.ProxyHandler({}))
+    with opener.open(http, timeout=10) as r:
+        doc = json.load(r)
+    return {k: doc[k] for k in ("work_wall_ms", "work_cpu_ms", "dropped") if k in doc}
+
+
+def run_streams(url: str, clip, rate: float, clients: int) -> list[dict]:
+    messages = replay_messages(clip, Replay("openxr", rate=rate, clock_offset=1000.0))
+
+    async def all_streams():
+        return await asyncio.gather(
+            *(stream(url, messages, "openxr", speed=1.0, timeout=20.0) for _ in range(clients))
+        )
+
+    return [summary(r, 1.0 / rate) for r in asyncio.run(all_streams())]
+
+
+def main() -> None:
+    from tests.live_helpers import serve_process
+
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    import torch
+
+    from policies.export_onnx import export_onnx
+    from policies.onnx_tracker import OnnxTracker
+
+    torch.set_num_threads(1)
+    clip, source = bench_clip()
+    cpus = sorted(os.sched_getaffinity(0))
+    server_cpu, client_cpus = {cpus[0]}, set(cpus[1:]) or {cpus[0]}
+    results: dict = {"clip": f"{source}, {SECONDS:g} s", "one_core_server_cpu": sorted(server_cpu)}
+    results["load_average_1min_start"] = round(os.getloadavg()[0], 2)
+    with tempfile.TemporaryDirectory() as tmp:
+        onnx_path = export_onnx(make_tracker("jlm"), Path(tmp) / "jlm.onnx")
+        signals = clip_signals(clip)
+        results["tracker_ms"] = {
+            "pytorch": per_frame_ms(make_tracker("jlm"), signals),
+            "onnxruntime": per_frame_ms(OnnxTracker(onnx_path), signals),
+        }
+        trackers = {
+            "pytorch": ["--tracker", "jlm"],
+            "onnxruntime": ["--tracker", "policies.onnx_tracker:OnnxTracker", "--weights", str(onnx_path)],
+        }
+        for name, args in trackers.items():
+            # one client at 90 Hz, the server on one core, tracker work on its event loop (nothing to overlap)
+            os.sched_setaffinity(0, client_cpus)
+            with serve_process(*args, "--workers", "0", timeout=600.0, cpus=server_cpu) as url:
+                run_streams(url, clip[:61], 60.0, 1)  # warm-up
+                results[f"latency_90hz_{name}"] = dict(
+                    run_streams(url, clip, 90.0, 1)[0], server=server_stats(url)
+                )
+            # four clients at 60 Hz, the server on every core with a worker thread per core
+            os.sched_setaffinity(0, set(cpus))
+            with serve_process(*args, "--workers", str(len(cpus)), timeout=600.0) as url:
+                run_streams(url, clip[:61], 60.0, 1)
+                results[f"four_clients_60hz_{name}"] = {
+                    "clients": run_streams(url, clip, 60.0, 4),
+                    "server": server_stats(url),
+                }
+    results["load_average_1min"] = round(os.getloadavg()[0], 2)
+    write_result("live", results)

@@ -1,0 +1,85 @@
+"""``jlm-env export --format onnx``: the streaming step as a graph with explicit state, run by onnxruntime,
+gives PyTorch's poses within 1e-4 over a whole clip (growing windows at the start, then sliding)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import onnx
+import pytest
+
+from jlm_env.cli import main
+from jlm_env.pipeline import clip_signals
+from jlm_env.trackers import make_tracker
+from policies.export_onnx import export_onnx
+from policies.onnx_tracker import OnnxTracker
+from tests.conftest import make_synthetic_clip
+
+TOLERANCE = 1e-4
+
+
+@pytest.fixture(scope="module")
+def clip():
+    return make_synthetic_clip(121, seed=11)
+
+
+@pytest.fixture(scope="module")
+def jlm_export(tmp_path_factory, clip):
+    """The command, as a user runs it, with its own check over the clip."""
+    folder = tmp_path_factory.mktemp("onnx")
+    clip_path = clip.save(folder / "clip.npz")
+    out = folder / "jlm.onnx"
+    argv = ["export", "--tracker", "jlm", "--format", "onnx", "--out", str(out), "--check", str(clip_path)]
+    return out, argv
+
+
+def test_export_command_and_equality_over_a_clip(jlm_export, clip, capsys):
+    out, argv = jlm_export
+    assert main(argv) == 0
+    text = capsys.readouterr().out
+    report = json.loads(text[text.rindex("\n{") :])
+    assert report["check_frames"] == 120 and report["max_abs_pose_diff"] < TOLERANCE, report
+    # and on its own: onnxruntime frame by frame against PyTorch's predict
+    tracker = OnnxTracker(out)
+    signals = clip_signals(clip)
+    ours = np.stack([tracker.act(f) for f in signals])
+    assert np.abs(ours - make_tracker("jlm").predict(signals)).max() < TOLERANCE
+    # reset starts a new stream: the same numbers again
+    tracker.reset()
+    assert np.array_equal(np.stack([tracker.act(f) for f in signals[:30]]), ours[:30])
+    # frames pushed through the frame graph (no pose) leave the stream where act would have
+    assert tracker.frame_session is not None
+    for start, stop in ((0, 10), (0, 60), (30, 90)):
+        tracker.reset()
+        if start:
+            tracker.prime(signals[:start])
+        tracker.prime(signals[start:stop])
+        assert np.abs(tracker.act(signals[stop]) - ours[stop]).max() < 1e-5, (start, stop)
+
+
+def test_the_graph_names_its_state(jlm_export):
+    out, _ = jlm_export
+    if not out.exists():
+        pytest.skip("the export test did not run")
+    model = onnx.load(str(out))
+    ins = {i.name: [d.dim_value for d in i.type.tensor_type.shape.dim] for i in model.graph.input}
+    outs = {o.name: [d.dim_value for d in o.type.tensor_type.shape.dim] for o in model.graph.output}
+    assert ins == {"observation": [1, 54], "state": [21, 45, 32], "count": [1]}
+    assert outs == {"pose": [1, 132], "next_state": [21, 45, 32], "next_count": [1]}
+    meta = {p.key: p.value for p in model.metadata_props}
+    assert meta["tracker"] == "jlm:small" and meta["window"] == "21"
+
+
+@pytest.mark.slow
+def test_avatarposer_exports_too(tmp_path, clip):
+    torch_tracker = make_tracker("avatarposer")
+    tracker = OnnxTracker(export_onnx(torch_tracker, tmp_path / "avatarposer.onnx"))
+    signals = clip_signals(clip)[:60]  # past its 41-frame window
+    assert np.abs(tracker.predict(signals) - torch_tracker.predict(signals)).max() < TOLERANCE
+    assert tracker.name == "onnx:avatarposer"
+
+
+def test_unsupported_trackers_are_refused(tmp_path):
+    with pytest.raises(ValueError, match="no ONNX streaming step"):
+        export_onnx(make_tracker("tpose"), tmp_path / "t.onnx")
