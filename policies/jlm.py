@@ -48,7 +48,7 @@ from jlm_env.trackers import check_observation, check_signals
 from policies import geometry
 from policies.base import ModelTracker, autocast, full_precision
 from policies.layers import encoder_layer_forward
-from policies.losses import jlm_loss
+from policies.losses import JLMLossWeights, Targets, jlm_loss
 from policies.registration import LearnedTracker
 
 NUM_TOKENS = 2 * NUM_JOINTS + 1  # 45: positions, rotations, input token (last)
@@ -74,6 +74,10 @@ class AvatarJLMConfig:
     replace_tracked: bool = True  # stage 1: tracked positions/rotations replaced by the input's
     temporal_after_first_spatial: bool = False  # True: the first spatial layer is per-frame (cacheable)
     rest_pose_init: bool = False  # True: both pose regressors start near the rest pose (see rest_pose_init)
+    # Training loss options (ours; 0 = off, the released loss): weights of the global-rotation and the
+    # rotation-continuity terms (policies.losses.JLMLossWeights.global_rotation / rotation_continuity).
+    loss_global_rotation: float = 0.0
+    loss_rotation_continuity: float = 0.0
 
 
 CONFIGS: dict[str, AvatarJLMConfig] = {
@@ -470,6 +474,18 @@ def released_checkpoint(ckpt: dict[str, Any]) -> tuple[str, dict[str, torch.Tens
     return None
 
 
+def config_loss(
+    outputs: dict[str, torch.Tensor], t: Targets, config: AvatarJLMConfig | None = None
+) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    """AvatarJLM's loss with the loss options of the model's configuration (the released loss when they
+    are 0, as in ``paper``); the trainer passes the model's configuration."""
+    w = JLMLossWeights(
+        global_rotation=getattr(config, "loss_global_rotation", 0.0),
+        rotation_continuity=getattr(config, "loss_rotation_continuity", 0.0),
+    )
+    return jlm_loss(outputs, t, w)
+
+
 REGISTRATION = LearnedTracker(
     name="jlm",
     summary="AvatarJLM (ICCV 2023): joint-level tokens, spatial/temporal transformer",
@@ -477,7 +493,7 @@ REGISTRATION = LearnedTracker(
     model=AvatarJLM,
     configs=("small", "paper"),
     config_presets=CONFIGS,
-    loss=jlm_loss,
+    loss=config_loss,
     tracker=JLMTracker,
     weights_files={"small": "jlm.pt"},
     foreign_checkpoint=released_checkpoint,

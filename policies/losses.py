@@ -19,7 +19,7 @@ import torch
 import torch.nn.functional as F
 
 from jlm_env.signals import POS
-from jlm_env.skeleton import HANDS, HEAD, NUM_JOINTS, TOES
+from jlm_env.skeleton import HANDS, HEAD, NUM_JOINTS, PARENTS, TOES
 from policies import geometry
 
 Tensor = torch.Tensor
@@ -101,6 +101,32 @@ def velocity_loss(pred_global: Tensor, gt_global: Tensor, interval: int = 1) -> 
     return F.l1_loss(pred_global[:, k::k] - pred_global[:, :-k:k], gt_global[:, k::k] - gt_global[:, :-k:k])
 
 
+def global_rotations(local: Tensor) -> Tensor:
+    """(..., 22, 3, 3) local rotations -> global ones along the kinematic tree (the root's is its own)."""
+    glob = [local[..., 0, :, :]]
+    for j in range(1, NUM_JOINTS):
+        glob.append(glob[PARENTS[j]] @ local[..., j, :, :])
+    return torch.stack(glob, dim=-3)
+
+
+def global_rotation_loss(pred_global_rot: Tensor, gt_global_rot: Tensor) -> Tensor:
+    """L1 on the global rotation matrices (..., 22, 3, 3) of every joint (ours, not in the paper). Unlike
+    the 6D L1 terms it sees the whole chain: a joint twisted by 180 degrees about one of its axes, whether
+    or not its parents compensate in FK, differs from the target by up to 2 in six of the nine entries."""
+    return F.l1_loss(pred_global_rot, gt_global_rot)
+
+
+def rotation_continuity_loss(pred_global_rot: Tensor, gt_global_rot: Tensor) -> Tensor:
+    """L1 between the predicted and the ground-truth frame-to-frame changes of the global rotation
+    matrices, (B, W, 22, 3, 3) (ours, not in the paper): a single-frame flip and back costs two frames of
+    changes of up to 2 per entry, where real motion changes a few hundredths per frame."""
+    if pred_global_rot.shape[1] < 2:
+        return pred_global_rot.new_zeros(())
+    return F.l1_loss(
+        pred_global_rot[:, 1:] - pred_global_rot[:, :-1], gt_global_rot[:, 1:] - gt_global_rot[:, :-1]
+    )
+
+
 def foot_contact_loss(pred_global: Tensor, gt_global: Tensor, threshold: float = 0.01) -> Tensor:
     """Feet that do not move in the GT (<= ``threshold`` m/frame) should not move in the prediction:
     L1 of their predicted displacement towards zero (zeros elsewhere, mean over all elements)."""
@@ -142,6 +168,11 @@ class JLMLossWeights:
     contact: float = 20.0
     penetration: float = 1.0
     foot_height: float = 0.5
+    #: Ours, 0 (off) in the paper's loss: L1 on the global rotation matrices of all 22 joints, and L1 on their
+    #: frame-to-frame changes against the ground truth's (:func:`global_rotation_loss`,
+    #: :func:`rotation_continuity_loss`).
+    global_rotation: float = 0.0
+    rotation_continuity: float = 0.0
     #: Also apply every pose term to the stage-1 pose. The released training does not (its prediction lists
     #: hold the final pose only; stage 1 is supervised by its head-relative positions and through the tokens).
     stage1_pose_terms: bool = False
@@ -203,6 +234,14 @@ def jlm_pose_terms(pose: Tensor, t: Targets, w: JLMLossWeights, prefix: str = ""
     }
     for k in w.velocity_intervals:
         terms[f"velocity{k}"] = (w.velocity / k) * velocity_loss(glob, t.positions, k)
+    if w.global_rotation or w.rotation_continuity:
+        pred_rot = global_rotations(pose_to_local(pose.float()))
+        with torch.no_grad():
+            gt_rot = global_rotations(pose_to_local(t.pose))
+        if w.global_rotation:
+            terms["global_rotation"] = w.global_rotation * global_rotation_loss(pred_rot, gt_rot)
+        if w.rotation_continuity and pose.dim() >= 3:
+            terms["rotation_continuity"] = w.rotation_continuity * rotation_continuity_loss(pred_rot, gt_rot)
     return {prefix + k: v for k, v in terms.items()}
 
 

@@ -20,7 +20,9 @@ DDP (NCCL on CUDA, gloo on CPU); each rank draws its own batches (rank is part o
 from __future__ import annotations
 
 import csv
+import functools
 import hashlib
+import inspect
 import math
 import os
 import random
@@ -408,6 +410,9 @@ def train(
     log = RunLog(out, state.step, enabled=master)
     mask_gen = torch.Generator()
 
+    loss_fn = registration.loss
+    if "config" in inspect.signature(loss_fn).parameters:  # a loss with options in the model's configuration
+        loss_fn = functools.partial(loss_fn, config=raw_model.config)
     model.train()
     bar = tqdm(
         total=cfg.steps,
@@ -427,7 +432,7 @@ def train(
         with torch.autocast(device_type=device.type, dtype=torch.bfloat16, enabled=cfg.bf16):
             outputs = model(x, **kwargs)
         outputs = {k: v.float() for k, v in outputs.items()}
-        loss, terms = registration.loss(outputs, make_targets(batch))
+        loss, terms = loss_fn(outputs, make_targets(batch))
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         # The norm is taken after DDP's all-reduce, so every rank takes the same decision.

@@ -13,12 +13,16 @@ from policies.losses import (
     agrol_loss,
     avatarposer_loss,
     foot_contact_loss,
+    global_rotation_loss,
+    global_rotations,
     head_aligned_positions,
     jlm_loss,
     make_targets,
     penetration_loss,
+    pose_to_local,
     random_token_mask,
     root_relative_positions,
+    rotation_continuity_loss,
     velocity_loss,
 )
 from tests.conftest import make_synthetic_clip
@@ -121,3 +125,44 @@ def test_random_token_mask_masks_two_untracked_joints_per_frame() -> None:
     assert m.shape == (3, 5, 22)
     np.testing.assert_array_equal(m.sum(-1).numpy(), 2)
     assert not m[..., [15, 20, 21]].any()
+
+
+def _flip_frame(pose: torch.Tensor, frame: int, joint: int) -> torch.Tensor:
+    """The pose with ``joint`` turned by 180 degrees about its first 6D column (x axis) at one frame: the
+    second column changes sign, the first stays (what the shipped jlm did before issue 13)."""
+    out = pose.clone()
+    out[:, frame, joint * 6 + 3 : joint * 6 + 6] = -out[:, frame, joint * 6 + 3 : joint * 6 + 6]
+    return out
+
+
+@pytest.mark.parametrize("term", [global_rotation_loss, rotation_continuity_loss])
+def test_rotation_terms_zero_on_gt_and_penalise_a_180_degree_flip(batch, term) -> None:
+    gt_rot = global_rotations(pose_to_local(batch["pose"].float()))
+    assert term(gt_rot, gt_rot).item() == 0.0
+    for joint in (0, 9, 13, 20):  # the root, Spine3, a collar, a tracked wrist
+        flipped = _flip_frame(batch["pose"].float(), frame=5, joint=joint).requires_grad_(True)
+        pred_rot = global_rotations(pose_to_local(flipped))
+        cos = ((pred_rot[:, 5, joint] * gt_rot[:, 5, joint]).sum((-1, -2)) - 1) / 2
+        assert (torch.rad2deg(torch.arccos(cos.clamp(-1, 1))) > 170).all()
+        loss = term(pred_rot, gt_rot)
+        assert loss.item() > 1e-3
+        loss.backward()
+        assert flipped.grad is not None and flipped.grad[:, 5, joint * 6 : joint * 6 + 6].abs().sum() > 0
+
+
+def test_rotation_terms_are_off_in_the_released_loss_and_on_as_options(batch) -> None:
+    from policies.jlm import CONFIGS, REGISTRATION
+
+    t = make_targets(batch)
+    out = _gt_outputs(batch)
+    out["pose"] = _flip_frame(out["pose"], frame=5, joint=9)
+    _, released = jlm_loss(out, t)
+    assert "global_rotation" not in released and "rotation_continuity" not in released
+    assert CONFIGS["paper"].loss_global_rotation == 0.0 and CONFIGS["paper"].loss_rotation_continuity == 0.0
+    _, paper_terms = REGISTRATION.loss(out, t, config=CONFIGS["paper"])
+    assert paper_terms.keys() == released.keys()
+    cfg = CONFIGS["small"].__class__(loss_global_rotation=2.0, loss_rotation_continuity=10.0)
+    _, terms = REGISTRATION.loss(out, t, config=cfg)
+    assert terms["global_rotation"].item() > 0 and terms["rotation_continuity"].item() > 0
+    _, on_gt = REGISTRATION.loss(_gt_outputs(batch), t, config=cfg)
+    assert on_gt["global_rotation"].item() < 1e-6 and on_gt["rotation_continuity"].item() < 1e-6
