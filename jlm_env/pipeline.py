@@ -19,6 +19,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from jlm_env.data.contacts import contact_labels, estimate_floor
+from jlm_env.metrics.kinematic import kinematic_metrics
+from jlm_env.metrics.robustness import robustness_metrics
 from jlm_env.motion import MotionClip
 from jlm_env.pose import head_aligned_translation, pose_to_rotations
 from jlm_env.signals import encode_tracker_poses
@@ -100,6 +102,27 @@ def contacts_of(clip: MotionClip) -> np.ndarray:
 def motion_contacts(positions: np.ndarray, clip: MotionClip) -> np.ndarray:
     """(N, 4) contact labels of any motion over ``clip``'s floor (a prediction of it), by the clip's rule."""
     return contact_labels(positions, floor_of(clip), clip.fps, recipe=contact_recipe_of(clip))
+
+
+def motion_scores(motion: PlacedMotion, clip: MotionClip, joint_sets: str = "jlm") -> dict[str, float]:
+    """The kinematic (docs/conventions.md section 6) and robustness metrics of a placed prediction against
+    :func:`target_frames` of ``clip``: what the harness and training's validation both report."""
+    gt = target_frames(clip)
+    if motion.joint_positions.shape != gt.joint_positions.shape:
+        raise ValueError(
+            f"{clip.clip_id}: prediction {motion.joint_positions.shape} vs ground truth "
+            f"{gt.joint_positions.shape}"
+        )
+    scores = kinematic_metrics(
+        motion.joint_positions,
+        gt.joint_positions,
+        motion.local_rotations,
+        gt.local_rotations,
+        floor_of(clip),
+        fps=clip.fps,
+        joint_sets=joint_sets,
+    )
+    return {**scores, **robustness_metrics(motion.local_rotations, gt.local_rotations)}
 
 
 def place_poses(

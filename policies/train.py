@@ -39,10 +39,10 @@ from torch import nn
 from tqdm import tqdm
 
 from jlm_env.io_utils import atomic_write, atomic_write_json
-from jlm_env.metrics.kinematic import kinematic_metrics, mean_over_sequences
-from jlm_env.metrics.robustness import OVER_SEQUENCES, robustness_metrics
+from jlm_env.metrics.kinematic import mean_over_sequences
+from jlm_env.metrics.robustness import OVER_SEQUENCES
 from jlm_env.motion import MotionClip
-from jlm_env.pipeline import clip_signals, floor_of, place_on_clip, target_frames
+from jlm_env.pipeline import clip_signals, motion_scores, place_on_clip
 from jlm_env.trackers import Tracker
 from policies.augment import AugmentConfig
 from policies.data import WindowBatches, WindowConfig, to_device
@@ -79,17 +79,7 @@ def evaluate_tracker(
     for clip in tqdm(clips, desc="eval", leave=False, disable=not progress):
         if max_frames > 0:
             clip = clip[: max_frames + 1]
-        placed = place_on_clip(tracker.predict(clip_signals(clip)), clip)
-        gt = target_frames(clip)
-        row = kinematic_metrics(
-            placed.joint_positions,
-            gt.joint_positions,
-            placed.local_rotations,
-            gt.local_rotations,
-            floor_of(clip),
-            fps=clip.fps,
-        )
-        rows.append({**row, **robustness_metrics(placed.local_rotations, gt.local_rotations)})
+        rows.append(motion_scores(place_on_clip(tracker.predict(clip_signals(clip)), clip), clip))
     return mean_over_sequences(rows, OVER_SEQUENCES)
 
 

@@ -19,8 +19,8 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from jlm_env.evaluation.results import GROUND_TRUTH, ClipEvaluation, RunFolder
-from jlm_env.metrics.kinematic import kinematic_metrics, per_frame_position_error, per_joint_position_error
-from jlm_env.metrics.robustness import flip_frames, robustness_metrics
+from jlm_env.metrics.kinematic import per_frame_position_error, per_joint_position_error
+from jlm_env.metrics.robustness import flip_frames
 from jlm_env.motion import CONTACT_JOINTS, MotionClip
 from jlm_env.pipeline import (
     PlacedMotion,
@@ -28,6 +28,7 @@ from jlm_env.pipeline import (
     contacts_of,
     floor_of,
     motion_contacts,
+    motion_scores,
     place_on_clip,
     target_frames,
 )
@@ -126,24 +127,13 @@ def score(
     joint_sets: str = "jlm",
     timings: dict[str, float] | None = None,
 ) -> ClipEvaluation:
-    """Kinematic metrics of ``motion`` against frames 1..T-1 of ``clip`` (+ given physical metrics)."""
+    """Kinematic and robustness metrics of ``motion`` against frames 1..T-1 of ``clip``
+    (:func:`jlm_env.pipeline.motion_scores`), plus the given physical metrics."""
     gt = target_frames(clip)
-    if motion.joint_positions.shape != gt.joint_positions.shape:
-        raise ValueError(
-            f"{tracker_name} on {clip.clip_id}: prediction {motion.joint_positions.shape} vs "
-            f"ground truth {gt.joint_positions.shape}"
-        )
-    floor = floor_of(clip)
-    metrics = kinematic_metrics(
-        motion.joint_positions,
-        gt.joint_positions,
-        motion.local_rotations,
-        gt.local_rotations,
-        floor,
-        fps=clip.fps,
-        joint_sets=joint_sets,
-    )
-    metrics.update(robustness_metrics(motion.local_rotations, gt.local_rotations))
+    try:
+        metrics = motion_scores(motion, clip, joint_sets)
+    except ValueError as err:
+        raise ValueError(f"{tracker_name} on {err}") from None
     metrics.update(physical or {})
     gt_contacts = contacts_of(clip)[1:]
     return ClipEvaluation(
