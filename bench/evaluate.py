@@ -16,14 +16,15 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from bench.common import write_result
-from jlm_env.evaluation.cli import BUILTIN_TRACKERS, EvaluationRequest, run_evaluation
+from jlm_env.evaluation.cli import EvaluationRequest, run_evaluation
 from jlm_env.evaluation.results import GROUND_TRUTH
+from jlm_env.trackers import demo_trackers
 
 
 def measure(
     mode: str,
     max_frames: int | None = None,
-    trackers: Sequence[str] = BUILTIN_TRACKERS,
+    trackers: Sequence[str] | None = None,
     weights: dict[str, str] | None = None,
     bf16: bool = False,
 ) -> dict[str, object]:
@@ -32,7 +33,7 @@ def measure(
         t0 = time.perf_counter()
         out = run_evaluation(
             EvaluationRequest(
-                trackers=trackers,
+                trackers=trackers if trackers is not None else demo_trackers(),
                 out=Path(tmp) / "run",
                 mode=mode,
                 max_frames=max_frames,
@@ -68,7 +69,7 @@ def measure(
 
 def main(
     max_frames: int | None = None,
-    trackers: Sequence[str] = BUILTIN_TRACKERS,
+    trackers: Sequence[str] | None = None,
     weights: dict[str, str] | None = None,
     modes: Sequence[str] = ("batched", "streaming"),
     bf16: bool = False,
@@ -99,4 +100,4 @@ if __name__ == "__main__":
     ap.add_argument("--modes", nargs="+", choices=("batched", "streaming"), default=["batched", "streaming"])
     ap.add_argument("--bf16", action="store_true", help="also a batched run under bf16 autocast")
     a = ap.parse_args()
-    main(a.max_frames, a.tracker or BUILTIN_TRACKERS, _weights(a.weights), a.modes, a.bf16)
+    main(a.max_frames, a.tracker or demo_trackers(), _weights(a.weights), a.modes, a.bf16)
