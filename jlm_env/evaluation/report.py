@@ -29,6 +29,9 @@ from jlm_env.io_utils import atomic_write_text
 
 #: Lower is better for these; higher for the rest of the table's columns (ContactF1).
 HIGHER_IS_BETTER = frozenset({"ContactF1", "ContactPrecision", "ContactRecall"})
+#: Ranked by the lowest value even beside a ground-truth figure (the capture's own twist glitches are not a
+#: target to come close to).
+LOWEST_IS_BEST = frozenset({"Flips", "MaxTurn"})
 #: Columns whose ground-truth value is not an error (so the tracker closest to it is not "best").
 OVERVIEW_METRICS = ("MPJPE", "MPJVE", "Jitter", "Penetration", "SkateRatio", "ContactF1")
 
@@ -83,7 +86,7 @@ def metrics_table(doc: Mapping[str, Any]) -> str:
         vals = [m[c] for m in trackers.values() if math.isfinite(m.get(c, math.nan))]
         if not vals:
             continue
-        target = gt.get(c, math.nan)
+        target = gt.get(c, math.nan) if c not in LOWEST_IS_BEST else math.nan
         if math.isfinite(
             target
         ):  # closest to what the capture itself scores (its own jitter, penetration...)
