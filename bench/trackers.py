@@ -8,7 +8,12 @@ Models use the shipped weights when present, else a fresh initialisation (latenc
 values; the bf16 deviation of untrained weights is only indicative). Goals: jlm:small <= 5 ms/frame on one
 thread; jlm:paper <= 150 ms/frame on 2 threads with bf16 and within 5 mm of its fp32 output.
 
-``python -m bench trackers``; ``JLM_BENCH_TRACKERS=jlm:small,jlm:paper`` restricts the set.
+It also times a stock ``nn.TransformerEncoderLayer`` of jlm:paper's size (width 512, 8 heads, feed-forward
+2048, over 45 x 41 tokens) in fp32, under bf16 autocast and with its weights cast to bf16 once, on the same
+machine in the same run: the bf16/fp32 speed-up this CPU offers, beside the one jlm:paper gets.
+
+``python -m bench trackers``; ``JLM_BENCH_TRACKERS=jlm:small,jlm:paper`` restricts the set (``none``: only the
+plain layer).
 """
 
 from __future__ import annotations
@@ -82,9 +87,43 @@ def stream(tracker, s: np.ndarray, start: int, n: int) -> tuple[np.ndarray, list
     return np.stack(poses), wall, cpu
 
 
+def plain_layer(threads: int, repeats: int = 5) -> dict[str, float]:
+    """ms per forward of a stock encoder layer of jlm:paper's size: fp32, bf16 autocast, bf16 weights."""
+    torch.set_num_threads(threads)
+    torch.manual_seed(0)
+    layer = torch.nn.TransformerEncoderLayer(512, 8, 2048, dropout=0.1, batch_first=True).eval()
+    x = torch.randn(45, 41, 512)
+    half = torch.nn.TransformerEncoderLayer(512, 8, 2048, dropout=0.1, batch_first=True).eval()
+    half.load_state_dict(layer.state_dict())
+    half = half.to(torch.bfloat16)
+
+    def ms(fn) -> float:
+        with torch.inference_mode():
+            fn()  # warm-up
+            times = []
+            for _ in range(repeats):
+                t0 = time.perf_counter()
+                fn()
+                times.append((time.perf_counter() - t0) * 1e3)
+        return statistics.median(times)
+
+    def autocast() -> torch.Tensor:
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            return layer(x)
+
+    fp32, auto, weights = ms(lambda: layer(x)), ms(autocast), ms(lambda: half(x.to(torch.bfloat16)))
+    return {
+        "fp32_ms": round(fp32, 3),
+        "bf16_autocast_ms": round(auto, 3),
+        "bf16_weights_ms": round(weights, 3),
+        "speedup_autocast": round(fp32 / auto, 2),
+        "speedup_weights": round(fp32 / weights, 2),
+    }
+
+
 def main() -> None:
     chosen = os.environ.get("JLM_BENCH_TRACKERS")
-    specs = chosen.split(",") if chosen else list(FRAMES)
+    specs = [] if chosen == "none" else chosen.split(",") if chosen else list(FRAMES)
     s, source = load_signals()
     results: dict[str, object] = {
         "signal": source,
@@ -132,6 +171,14 @@ def main() -> None:
                     entry["bf16_vs_fp32_mm_max"] = round(float(d.max()), 3)
                 results[f"{spec}/threads{threads}/{dtype}"] = entry
                 print(spec, threads, dtype, entry, flush=True)
+    for threads in (1, 2):
+        results[f"plain_layer/threads{threads}"] = layer = plain_layer(threads)
+        paper = [results.get(f"jlm:paper/threads{threads}/{d}") for d in ("fp32", "bf16")]
+        if all(isinstance(p, dict) for p in paper):
+            ours = paper[0]["ms_per_frame_median"] / paper[1]["ms_per_frame_median"]
+            layer["jlm_paper_speedup"] = round(ours, 2)
+            layer["jlm_paper_share_of_autocast_speedup"] = round(ours / layer["speedup_autocast"], 2)
+        print("plain layer", threads, layer, flush=True)
     write_result("trackers", results)
 
 
