@@ -24,11 +24,15 @@ def encoder_layer_forward(
     if layer.norm_first:
         raise ValueError("encoder_layer_forward: only post-norm layers (norm_first=False)")
     attn = layer.self_attn
+    # Contiguous activations: F.linear on a strided 3-D view (a permuted temporal sequence, the last
+    # position of a window) falls back to a batched matmul that copies the weight once per sequence (44
+    # copies of a 512 x 1536 matrix per temporal layer of jlm:paper: half its time per frame).
+    x = x.contiguous()
     N, L, D = x.shape
     H = attn.num_heads
     w, b = attn.in_proj_weight, attn.in_proj_bias
     if last_only:
-        q_in = x[:, -1:]
+        q_in = x[:, -1:].contiguous()
         q = F.linear(q_in, w[:D], b[:D])
         k, v = F.linear(x, w[D:], b[D:]).chunk(2, dim=-1)
     else:
