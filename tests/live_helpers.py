@@ -9,7 +9,6 @@ import contextlib
 import json
 import os
 import select
-import shutil
 import socket
 import subprocess
 import sys
@@ -18,10 +17,9 @@ import urllib.request
 from collections.abc import Iterator
 from pathlib import Path
 
+from browser_helpers import HEADLESS_FLAGS, chromium
 from jlm_env.live.server import LiveServer, ServerConfig, ServerThread
 from jlm_env.trackers import Tracker
-
-CHROMIUM = "/usr/bin/chromium"
 
 
 @contextlib.contextmanager
@@ -95,15 +93,6 @@ class RawClient:
         self.sock.close()
 
 
-def chromium() -> str:
-    import pytest
-
-    path = shutil.which("chromium") or (CHROMIUM if Path(CHROMIUM).exists() else None)
-    if path is None:
-        pytest.fail("headless Chromium is not installed (`make test` installs it: apt-get install chromium)")
-    return path
-
-
 class Browser:
     """Headless Chromium with one page, driven over the DevTools protocol (a WebSocket on loopback)."""
 
@@ -112,13 +101,7 @@ class Browser:
         self.proc = subprocess.Popen(
             [
                 chromium(),
-                "--headless",
-                "--no-sandbox",
-                "--disable-gpu",
-                "--disable-background-networking",
-                "--disable-component-update",
-                "--disable-sync",
-                "--no-first-run",
+                *HEADLESS_FLAGS,
                 "--no-proxy-server",
                 f"--user-data-dir={profile}",
                 f"--window-size={size[0]},{size[1]}",

@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import re
-import shutil
 import subprocess
 from pathlib import Path
 
 import imageio.v2 as imageio
-import pytest
 
+from browser_helpers import HEADLESS_FLAGS
+from browser_helpers import chromium as find_chromium
 from conftest import make_synthetic_clip
 from jlm_env import pipeline
 from jlm_env.evaluation import harness, video
@@ -17,7 +17,6 @@ from jlm_env.evaluation.report import ClipVideo, build_report
 from jlm_env.evaluation.results import RunFolder, metrics_document
 from test_evaluation_helpers import LagTracker
 
-CHROMIUM = "/usr/bin/chromium"
 # Written into the DOM after load: the decoded width of every <img> (0 = broken image).
 PROBE = (
     "<script>window.addEventListener('load', () => { document.body.setAttribute('data-img-widths', "
@@ -25,26 +24,10 @@ PROBE = (
 )
 
 
-def _chromium() -> str:
-    path = shutil.which("chromium") or (CHROMIUM if Path(CHROMIUM).exists() else None)
-    if path is None:
-        pytest.fail(
-            "headless Chromium is not installed (looked for `chromium` on PATH and /usr/bin/chromium); "
-            "`make test` installs it (apt-get install chromium)"
-        )
-    return path
-
-
 def _run(chromium: str, profile: Path, *args: str) -> subprocess.CompletedProcess:
     cmd = [
         chromium,
-        "--headless",
-        "--no-sandbox",
-        "--disable-gpu",
-        "--disable-background-networking",
-        "--disable-component-update",
-        "--disable-sync",
-        "--no-first-run",
+        *HEADLESS_FLAGS,
         f"--user-data-dir={profile}",
         "--window-size=1280,2000",
         *args,
@@ -78,7 +61,7 @@ def _report(root: Path) -> Path:
 
 
 def test_report_renders_in_chromium(tmp_path):
-    chromium = _chromium()
+    chromium = find_chromium()
     page = _report(tmp_path / "run")
     shot = tmp_path / "shot.png"
     res = _run(chromium, tmp_path / "profile1", f"--screenshot={shot}", page.as_uri())
