@@ -29,12 +29,10 @@ from torch import nn
 from jlm_env.io_utils import atomic_write
 from jlm_env.trackers import Tracker, TrackerRegistration, parse_spec, registrations
 from policies.base import ModelTracker
+from policies.train_config import EXPORT_DTYPES
 
 #: Where shipped weight files live.
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
-#: Tensor dtypes a weight file can be exported with (``export_weights``, ``--export-dtype``,
-#: ``train-export``).
-EXPORT_DTYPES = ("float16", "bfloat16", "float32")
 
 LossFn = Callable[..., tuple[torch.Tensor, dict[str, torch.Tensor]]]
 #: ``foreign_checkpoint(ckpt) -> (configuration name, state_dict)`` or None when the layout is not its own.

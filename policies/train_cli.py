@@ -12,11 +12,7 @@ import sys
 from dataclasses import fields
 from pathlib import Path
 
-from policies.train_config import TrainConfig
-
-#: Tensor dtypes of ``--export-dtype`` (the same list as ``policies.registration.EXPORT_DTYPES``, which
-#: imports torch; a test keeps the two equal).
-EXPORT_DTYPES = ("float16", "bfloat16", "float32")
+from policies.train_config import EXPORT_DTYPES, TrainConfig
 
 HELPS = {
     "tracker": "a learned tracker: avatarposer | agrol-mlp | jlm | a plugin's name",

@@ -6,6 +6,10 @@ from __future__ import annotations
 from dataclasses import dataclass, fields
 from typing import Any
 
+#: Tensor dtypes a weight file can be exported with (``policies.registration.export_weights``,
+#: ``--export-dtype``, ``train-export``); here, torch-free, so that the parsers need no torch.
+EXPORT_DTYPES: tuple[str, ...] = ("float16", "bfloat16", "float32")
+
 
 @dataclass
 class TrainConfig:

@@ -161,7 +161,7 @@ def test_installed_entry_points_load() -> None:
 def test_export_dtype_lists_agree() -> None:
     from policies import train_cli
 
-    assert train_cli.EXPORT_DTYPES == registration.EXPORT_DTYPES
+    assert train_cli.EXPORT_DTYPES is registration.EXPORT_DTYPES == ("float16", "bfloat16", "float32")
 
 
 def test_build_model_checks_overrides() -> None:
