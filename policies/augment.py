@@ -1,6 +1,7 @@
-"""Training-time augmentation of motion clips: left/right mirroring and rotation about the vertical axis.
+"""Training-time augmentation of motion clips: left/right mirroring, rotation about the vertical axis,
+body-size scaling and playback speed.
 
-Both act on a :class:`~jlm_env.motion.MotionClip` *before* the sparse signal is computed, so a tracker's
+All act on a :class:`~jlm_env.motion.MotionClip` *before* the sparse signal is computed, so a tracker's
 input (the signal of the augmented clip) and its targets (the augmented clip's rotations and positions)
 always describe the same motion.
 
@@ -14,6 +15,12 @@ the mirrored body is the mirror image of joint MIRROR[j]:
 SMPL offsets are not exactly left/right symmetric (a few mm), so the mirrored clip carries the *mirrored
 offsets* (the rest skeleton's mirror image). Forward kinematics of the mirrored clip then reproduces the
 mirrored positions exactly, and the signal, the targets and the FK used in the losses stay consistent.
+
+Body-size scaling multiplies the rest offsets, the root path and the floor height by one factor s (a taller
+or shorter person making the same motion: rotations and contact labels unchanged, every position times s).
+Playback speed v resamples the clip at v source frames per frame (slerp of the local rotations, linear root;
+contact labels from the nearest source frame), labelled at the clip's own rate. Both are off by default
+(range 0), and then draw no random numbers, so older runs' batches are unchanged.
 """
 
 from __future__ import annotations
@@ -22,6 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from jlm_env.data.resample import resample_slerp, resample_times
 from jlm_env.motion import CONTACT_JOINTS, MotionClip
 from jlm_env.rotations import matrix_to_rot6d, rot6d_to_matrix, rot_z
 from jlm_env.signals import POS, ROT, ROT_VEL, VEL
@@ -42,12 +50,18 @@ class AugmentConfig:
 
     mirror_probability: float = 0.5
     max_yaw_degrees: float = 180.0  # yaw drawn uniformly from [-max, max]; 0 turns it off
+    body_scale_range: float = 0.0  # body-size factor drawn uniformly from [1 - r, 1 + r]; 0 turns it off
+    speed_range: float = 0.0  # playback-speed factor drawn uniformly from [1 - r, 1 + r]; 0 turns it off
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.mirror_probability <= 1.0:
             raise ValueError(f"mirror_probability must be in [0, 1], got {self.mirror_probability}")
         if not 0.0 <= self.max_yaw_degrees <= 180.0:
             raise ValueError(f"max_yaw_degrees must be in [0, 180], got {self.max_yaw_degrees}")
+        for name in ("body_scale_range", "speed_range"):
+            value = getattr(self, name)
+            if not 0.0 <= value < 0.5:
+                raise ValueError(f"{name} must be in [0, 0.5), got {value}")
 
 
 def mirror_offsets(offsets: np.ndarray) -> np.ndarray:
@@ -80,9 +94,45 @@ def rotate_clip(clip: MotionClip, yaw_degrees: float) -> MotionClip:
     return clip.with_(root_translation=clip.root_translation @ R.T, local_rotations=local, metadata=meta)
 
 
-def augment_clip(clip: MotionClip, mirror: bool, yaw_degrees: float) -> MotionClip:
-    """Mirror (optionally), then rotate about the vertical axis."""
-    out = mirror_clip(clip) if mirror else clip
+def scale_clip(clip: MotionClip, scale: float) -> MotionClip:
+    """The same motion by a body ``scale`` times the size: offsets, root path and floor height times
+    ``scale`` (about the world origin), rotations and contact labels unchanged."""
+    if scale <= 0:
+        raise ValueError(f"scale must be positive, got {scale}")
+    floor = None if clip.floor_height is None else float(clip.floor_height) * scale
+    meta = dict(clip.metadata, body_scale=float(clip.metadata.get("body_scale", 1.0)) * scale)
+    return clip.with_(
+        root_translation=clip.root_translation * scale,
+        offsets=clip.offsets * scale,
+        floor_height=floor,
+        metadata=meta,
+    )
+
+
+def retime_clip(clip: MotionClip, speed: float) -> MotionClip:
+    """The clip played ``speed`` times as fast, at its own frame rate: slerp resampling at ``speed`` source
+    frames per frame (``(T - 1) / speed + 1`` frames), contact labels from the nearest source frame."""
+    if speed <= 0:
+        raise ValueError(f"speed must be positive, got {speed}")
+    if speed == 1.0:
+        return clip
+    rate = clip.fps / speed  # resampling to this rate steps ``speed`` source frames per output frame
+    out = resample_slerp(clip, rate)
+    contacts = None
+    if clip.contacts is not None:
+        nearest = np.rint(resample_times(clip.num_frames, clip.fps, rate)).astype(int)
+        contacts = clip.contacts[np.minimum(nearest, clip.num_frames - 1)]
+    meta = dict(clip.metadata, speed=float(clip.metadata.get("speed", 1.0)) * speed)
+    return out.with_(fps=clip.fps, contacts=contacts, metadata=meta)
+
+
+def augment_clip(
+    clip: MotionClip, mirror: bool, yaw_degrees: float, scale: float = 1.0, speed: float = 1.0
+) -> MotionClip:
+    """Retime and scale (optionally), mirror (optionally), then rotate about the vertical axis."""
+    out = retime_clip(clip, speed) if speed != 1.0 else clip
+    out = scale_clip(out, scale) if scale != 1.0 else out
+    out = mirror_clip(out) if mirror else out
     return rotate_clip(out, yaw_degrees) if yaw_degrees else out
 
 
@@ -93,6 +143,11 @@ def sample_augmentation(rng: np.random.Generator, config: AugmentConfig) -> tupl
         float(rng.uniform(-config.max_yaw_degrees, config.max_yaw_degrees)) if config.max_yaw_degrees else 0.0
     )
     return mirror, yaw
+
+
+def sample_factor(rng: np.random.Generator, spread: float) -> float:
+    """A factor drawn uniformly from [1 - spread, 1 + spread]; exactly 1 (and no draw) when spread is 0."""
+    return float(rng.uniform(1.0 - spread, 1.0 + spread)) if spread else 1.0
 
 
 # -------------------------------------------------------------------------------- signal-space twins

@@ -18,7 +18,7 @@ import torch
 from jlm_env.motion import MotionClip
 from jlm_env.pipeline import clip_signals, contacts_of, floor_of, target_frames
 from jlm_env.pose import rotations_to_pose
-from policies.augment import AugmentConfig, augment_clip, sample_augmentation
+from policies.augment import AugmentConfig, augment_clip, sample_augmentation, sample_factor
 
 #: Keys of a batch and their shapes (B = batch, W = window).
 BATCH_KEYS: dict[str, str] = {
@@ -95,11 +95,18 @@ class WindowBatches(torch.utils.data.Dataset):
 
     def sample(self, rng: np.random.Generator) -> dict[str, np.ndarray]:
         """One augmented window drawn with ``rng``."""
-        W = self.config.window
+        W, augment = self.config.window, self.config.augment
         clip = self.clips[int(rng.choice(len(self.clips), p=self.weights))]
-        start = int(rng.integers(0, clip.num_frames - W))
-        mirror, yaw = sample_augmentation(rng, self.config.augment)
-        return window_arrays(augment_clip(clip[start : start + W + 1], mirror, yaw))
+        # A window played ``speed`` times as fast spans about W * speed source frames (capped by the clip).
+        speed = sample_factor(rng, augment.speed_range)
+        if speed > 1.0:
+            speed = min(speed, (clip.num_frames - 1) / (W + 1e-6))
+        span = W + 1 if speed == 1.0 else min(clip.num_frames, int(np.ceil(W * speed)) + 2)
+        start = int(rng.integers(0, clip.num_frames - span + 1))
+        mirror, yaw = sample_augmentation(rng, augment)
+        scale = sample_factor(rng, augment.body_scale_range)
+        part = augment_clip(clip[start : start + span], mirror, yaw, scale, speed)
+        return window_arrays(part[: W + 1])
 
     def __getitem__(self, step: int) -> dict[str, torch.Tensor]:
         rng = np.random.default_rng([self.seed, self.rank, int(step)])

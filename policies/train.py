@@ -386,7 +386,9 @@ def train(
     wcfg = WindowConfig(
         window=int(raw_model.config.window),
         batch_size=cfg.batch_size,
-        augment=AugmentConfig(cfg.mirror_probability, cfg.max_yaw_degrees),
+        augment=AugmentConfig(
+            cfg.mirror_probability, cfg.max_yaw_degrees, cfg.body_scale_range, cfg.speed_range
+        ),
     )
     dataset = WindowBatches(train_clips, wcfg, seed=cfg.seed, rank=rank, num_steps=cfg.steps)
     loader = torch.utils.data.DataLoader(

@@ -35,6 +35,10 @@ HELPS = {
     "masked_training": "AvatarJLM random token masking (jlm)",
     "test_frames": "frames per clip of the final test evaluation (0 = all)",
     "offline_eval": "evaluate with offline full windows (AGRoL's protocol)",
+    "body_scale_range": "body-size augmentation: each window's body scaled by a factor drawn from "
+    "[1 - R, 1 + R] (0 = off)",
+    "speed_range": "playback-speed augmentation: each window played at a speed drawn from [1 - R, 1 + R] "
+    "(0 = off)",
 }
 
 

@@ -32,6 +32,8 @@ class TrainConfig:
     grad_clip: float = 0.0  # 0 = off (the released configs do not clip)
     mirror_probability: float = 0.5
     max_yaw_degrees: float = 180.0
+    body_scale_range: float = 0.0  # body-size augmentation: factor in [1 - r, 1 + r] (0 = off)
+    speed_range: float = 0.0  # playback-speed augmentation: factor in [1 - r, 1 + r] (0 = off)
     masked_training: bool = False  # AvatarJLM's random token masking (models that take a token_mask)
     val_every: int = 500  # 0 = only at the end
     val_clips: int = 6  # test clips used for interval validation (0 = all)

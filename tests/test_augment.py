@@ -14,9 +14,12 @@ from policies.augment import (
     augment_clip,
     mirror_clip,
     mirror_signal,
+    retime_clip,
     rotate_clip,
     rotate_signal,
     sample_augmentation,
+    sample_factor,
+    scale_clip,
 )
 from tests.conftest import make_synthetic_clip
 
@@ -100,3 +103,61 @@ def test_sample_augmentation_respects_config_and_rejects_bad_config() -> None:
         AugmentConfig(mirror_probability=1.5)
     with pytest.raises(ValueError):
         AugmentConfig(max_yaw_degrees=-1.0)
+
+
+def test_scaled_clip_is_the_same_motion_by_a_bigger_body() -> None:
+    clip = _with_contacts(make_synthetic_clip(40, seed=7))
+    big = scale_clip(clip, 1.2)
+    np.testing.assert_allclose(big.joint_positions, 1.2 * clip.joint_positions, atol=1e-10)
+    np.testing.assert_array_equal(big.local_rotations, clip.local_rotations)
+    np.testing.assert_array_equal(big.contacts, clip.contacts)
+    assert big.floor_height == pytest.approx(0.0) and big.metadata["body_scale"] == pytest.approx(1.2)
+    # The signal's positions and velocities scale, its rotations do not.
+    sig, ref = _signal(big), _signal(clip)
+    np.testing.assert_allclose(sig[:, 36:], 1.2 * ref[:, 36:], atol=1e-5)
+    np.testing.assert_allclose(sig[:, :36], ref[:, :36], atol=1e-6)
+    with pytest.raises(ValueError, match="scale must be positive"):
+        scale_clip(clip, 0.0)
+
+
+def test_retimed_clip_plays_faster_and_keeps_labels() -> None:
+    clip = _with_contacts(make_synthetic_clip(61, seed=8))
+    fast = retime_clip(clip, 1.5)
+    assert fast.fps == clip.fps and fast.num_frames == 41  # (61 - 1) / 1.5 + 1
+    # Every second frame of the fast clip is every third source frame (exact sample times).
+    np.testing.assert_allclose(fast.joint_positions[::2], clip.joint_positions[::3], atol=1e-9)
+    np.testing.assert_array_equal(fast.contacts[::2], clip.contacts[::3])
+    slow = retime_clip(clip, 0.5)
+    assert slow.num_frames == 121
+    np.testing.assert_allclose(slow.root_translation[1], clip.root_translation[:2].mean(0), atol=1e-12)
+    assert retime_clip(clip, 1.0) is clip
+
+
+def test_window_sampler_with_scale_and_speed_gives_whole_consistent_windows() -> None:
+    from policies.data import WindowBatches, WindowConfig
+
+    clips = [_with_contacts(make_synthetic_clip(n, seed=n)) for n in (22, 40, 90)]
+    base = WindowConfig(window=21, batch_size=8)
+    both = WindowConfig(window=21, batch_size=8, augment=AugmentConfig(body_scale_range=0.2, speed_range=0.3))
+    for cfg in (base, both):
+        for step in range(6):
+            batch = WindowBatches(clips, cfg, seed=1)[step]
+            assert batch["signal"].shape == (8, 21, 54) and batch["positions"].shape == (8, 21, 22, 3)
+            # FK of the (scaled) offsets reproduces the stored positions: targets and skeleton agree.
+            pos, _ = forward_kinematics(
+                batch["local"].numpy().astype(np.float64),
+                batch["positions"].numpy()[:, :, 0].astype(np.float64),
+                batch["offsets"].numpy()[:, None].astype(np.float64),
+            )
+            np.testing.assert_allclose(pos, batch["positions"].numpy(), atol=1e-4)
+    heights = [WindowBatches(clips, both, seed=1)[s]["offsets"][:, 3, 2].abs() for s in range(6)]
+    assert float(np.ptp(np.concatenate(heights))) > 0.01  # bodies of several sizes were drawn
+
+
+def test_augmentation_off_draws_what_it_drew_before() -> None:
+    # With both ranges 0 the sampler consumes the random stream as before they existed.
+    rng_a, rng_b = np.random.default_rng(4), np.random.default_rng(4)
+    assert sample_factor(rng_a, 0.0) == 1.0
+    assert rng_a.random() == rng_b.random()
+    with pytest.raises(ValueError, match="speed_range"):
+        AugmentConfig(speed_range=0.6)
