@@ -9,6 +9,7 @@ sequence, batched over windows. Offline (non-causal) windows are only an explici
 from __future__ import annotations
 
 import contextlib
+import copy
 from collections import deque
 from collections.abc import Iterator
 
@@ -34,6 +35,34 @@ def autocast(device: torch.device, bf16: bool) -> contextlib.AbstractContextMana
     if not bf16:
         return contextlib.nullcontext()
     return torch.autocast(device_type=device.type, dtype=torch.bfloat16)
+
+
+def bf16_weight_twin(model: nn.Module, part: str) -> nn.Module:
+    """A twin of ``model`` whose submodule ``part`` (a dotted name) holds its matrix weights in bf16: every
+    ``nn.Linear`` weight and bias and ``nn.MultiheadAttention``'s input projection; everything outside
+    ``part`` (and the rest of it: norms, embeddings) is shared with ``model``, not copied.
+
+    Run ``part`` under a bf16 autocast: the numbers are the same, bit for bit, as ``model``'s under that
+    autocast (autocast rounds each fp32 weight to bf16 the same way), but the weights are rounded once
+    instead of on every call, which cost a fifth of a jlm:paper frame on an AMX CPU (docs/speed.md)."""
+    target = model.get_submodule(part)
+    cast: set[int] = set()
+    for m in target.modules():
+        if isinstance(m, nn.Linear):
+            cast.update(id(t) for t in (m.weight, m.bias) if t is not None)
+        elif isinstance(m, nn.MultiheadAttention) and m.in_proj_weight is not None:
+            cast.update(id(t) for t in (m.in_proj_weight, m.in_proj_bias) if t is not None)
+    tensors = [*model.parameters(), *model.buffers()]
+    twin = copy.deepcopy(model, memo={id(t): t for t in tensors if id(t) not in cast})
+    for m in twin.get_submodule(part).modules():
+        names = ("weight", "bias") if isinstance(m, nn.Linear) else ()
+        if isinstance(m, nn.MultiheadAttention):
+            names = ("in_proj_weight", "in_proj_bias")
+        for name in names:
+            t = getattr(m, name, None)
+            if t is not None:
+                t.data = t.data.to(torch.bfloat16)
+    return twin
 
 
 class ModelTracker(Tracker):

@@ -46,7 +46,7 @@ from jlm_env.signals import SIGNAL_DIM
 from jlm_env.skeleton import HEAD, NUM_JOINTS, PARENTS, TRACKED, Skeleton
 from jlm_env.trackers import check_observation, check_signals
 from policies import geometry
-from policies.base import ModelTracker, autocast, full_precision
+from policies.base import ModelTracker, autocast, bf16_weight_twin, full_precision
 from policies.layers import encoder_layer_forward
 from policies.losses import JLMLossWeights, Targets, jlm_loss
 from policies.registration import LearnedTracker
@@ -412,6 +412,8 @@ class JLMTracker(ModelTracker):
         super().__init__(model, window, name=name, start=start, bf16=bf16, batch_size=batch_size)
         self.frame_chunk = int(frame_chunk)
         self._cache: deque[torch.Tensor] = deque(maxlen=self.window)
+        # The encoder's weights rounded to bf16 once, not by autocast on every frame (same numbers).
+        self._encoder = bf16_weight_twin(self.model, "motion_net.transformer") if bf16 else self.model
 
     def reset(self) -> None:
         self._cache.clear()
@@ -429,7 +431,7 @@ class JLMTracker(ModelTracker):
         only the encoder runs under autocast: the per-frame parts (raw world positions in, the pose out)
         stay in fp32, where bf16's 8-bit mantissa would cost millimetres for little time."""
         with autocast(self.device, self.bf16):
-            features = self.model.encode(windows, last_only=True)
+            features = self._encoder.encode(windows, last_only=True)
         return self.model.regress(features.float())[:, -1].float().cpu()
 
     def prime(self, history: np.ndarray) -> None:

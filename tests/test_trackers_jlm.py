@@ -271,6 +271,24 @@ def test_small_bf16_stays_close_to_fp32() -> None:
     assert np.allclose(np.stack([bf16_tracker.act(f) for f in s[:3]]), bf16[:3], atol=2e-2)
 
 
+def test_bf16_weight_twin_gives_autocast_numbers_bit_for_bit_and_shares_the_rest() -> None:
+    from policies.base import bf16_weight_twin
+
+    torch.manual_seed(1)
+    model = JLM.build_model("small").eval()
+    s = signals(30, seed=9)
+    twin_tracker = JLMTracker(model, bf16=True)
+    plain_autocast = JLMTracker(model, bf16=True)
+    plain_autocast._encoder = model  # the encoder's fp32 weights, rounded by autocast on every call
+    np.testing.assert_array_equal(twin_tracker.predict(s), plain_autocast.predict(s))
+    twin = bf16_weight_twin(model, "motion_net.transformer")
+    layer = twin.motion_net.transformer
+    assert {p.dtype for n, p in layer.named_parameters() if n.endswith("proj_weight")} == {torch.bfloat16}
+    assert twin.linear_embedding_static.weight is model.linear_embedding_static.weight  # shared, not copied
+    assert model.motion_net.transformer.state_dict().keys() == layer.state_dict().keys()
+    assert {p.dtype for p in model.parameters()} == {torch.float32}  # the model itself is untouched
+
+
 @pytest.mark.parametrize("config", ["small", "tiny-paper"])
 def test_forward_backward_reaches_every_parameter(config: str) -> None:
     model = JLM.build_model("small") if config == "small" else tiny()
