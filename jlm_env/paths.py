@@ -7,7 +7,7 @@ from importlib import resources
 from pathlib import Path
 
 #: Bump when converted clips change meaning, so stale caches are not reused.
-CACHE_VERSION = "v2"
+CACHE_VERSION = "v3"
 
 
 def _repo_root() -> Path | None:

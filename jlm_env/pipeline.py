@@ -85,7 +85,9 @@ def contact_recipe_of(clip: MotionClip) -> str:
 
 
 def floor_of(clip: MotionClip) -> float:
-    """The clip's floor height (m); without a stored one (synthetic clips), the importer's estimate."""
+    """The clip's floor height (m): the stored one (imports under our recipe store the floor under the
+    planted soles, :func:`jlm_env.data.floor.sole_floor`); without one (synthetic clips), the importer's
+    toe-joint estimate."""
     if clip.floor_height is not None:
         return float(clip.floor_height)
     return estimate_floor(clip.joint_positions, clip.fps, recipe=contact_recipe_of(clip))

@@ -10,6 +10,7 @@ from collections import Counter
 from pathlib import Path
 
 from jlm_env.data.dataset import DatasetIndex, ImportOptions, import_folder, sanity_figures
+from jlm_env.data.floor import FLOOR_MODES
 from jlm_env.data.resample import MODES
 from jlm_env.data.retarget import FOOT_MODES, SOURCE_FPS_RANGE
 from jlm_env.recipe import CONTACT_RECIPES, recipe_for
@@ -129,6 +130,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "(only the ankle -> toe line, the rule before v2) (default: %(default)s)",
     )
     imp.add_argument(
+        "--floor",
+        choices=FLOOR_MODES,
+        default="plane",
+        help="how clips are put on their floor (our contact rule): plane (a tilted floor levelled, the "
+        "floor under the planted SMPL soles, toes that would go through it turned onto it) or height (one "
+        "height 1 cm below the planted toe joints, the rule before v3) (default: %(default)s)",
+    )
+    imp.add_argument(
         "--asf-spine3",
         choices=("lowerneck", "thorax"),
         default="lowerneck",
@@ -192,6 +201,7 @@ def _import(args: argparse.Namespace) -> int:
         scale=args.scale,
         asf_spine3=args.asf_spine3,
         feet=args.feet,
+        floor=args.floor,
         credit=args.credit,
         amc_fps=args.amc_fps,
         body_model=str(args.body_model) if args.body_model else None,

@@ -119,10 +119,12 @@ def contact_labels(
     return still & low
 
 
-def with_floor_and_contacts(clip: MotionClip, recipe: str = "ours") -> MotionClip:
-    """``clip`` with ``floor_height`` and ``contacts`` set by ``recipe`` (recorded in its metadata)."""
+def with_floor_and_contacts(clip: MotionClip, recipe: str = "ours", floor: float | None = None) -> MotionClip:
+    """``clip`` with ``floor_height`` (``floor``, else estimated by ``recipe``) and ``contacts`` set by
+    ``recipe`` (recorded in its metadata). :func:`jlm_env.data.floor.put_on_floor` passes the floor under
+    the soles."""
     pos = clip.joint_positions
-    floor = estimate_floor(pos, clip.fps, recipe=recipe)
+    floor = estimate_floor(pos, clip.fps, recipe=recipe) if floor is None else float(floor)
     return clip.with_(
         floor_height=floor,
         contacts=contact_labels(pos, floor, clip.fps, recipe=recipe),

@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from jlm_env.data.contacts import with_floor_and_contacts
+from jlm_env.data.floor import put_on_floor
 from jlm_env.data.importers import DATA_HELP, ImportOptions, find_motion_files, read_motion_file
 from jlm_env.data.protocols import Protocol, get_protocol, get_source
 from jlm_env.data.resample import resample as resample_clip
@@ -223,8 +223,9 @@ class ClipTooShort(MotionImportError):
 def convert_file(
     path: str | Path, options: ImportOptions = ImportOptions(), clip_id: str | None = None
 ) -> MotionClip:
-    """Import one file, resample it to ``options.fps`` and set its floor and contacts (by
-    ``options.contacts``). Raises :class:`ClipTooShort` below ``options.min_frames`` frames."""
+    """Import one file, resample it to ``options.fps`` and put it on its floor with its contacts (by
+    ``options.floor`` and ``options.contacts``: :func:`jlm_env.data.floor.put_on_floor`). Raises
+    :class:`ClipTooShort` below ``options.min_frames`` frames."""
     clip = read_motion_file(path, options, clip_id)
     if clip.num_frames < 2:
         raise MotionImportError(f"{path}: only {clip.num_frames} frame(s) after import (need at least 2)")
@@ -235,7 +236,7 @@ def convert_file(
         )
     if options.credit:
         clip = clip.with_(metadata={**clip.metadata, "credit": options.credit})
-    return with_floor_and_contacts(clip, options.contacts)
+    return put_on_floor(clip, options.floor, options.contacts)
 
 
 def _looks_whole(clip_path: Path) -> bool:
@@ -536,7 +537,7 @@ def load_split(
     """The clips of one split of a protocol, at ``fps`` with floor height and contacts set.
 
     On first use the split's files are converted into ``cache`` (default ``cache_dir()/<source>``, e.g.
-    ``.cache/v2/cmu-bvh``; a suffix names a non-default rate/method/recipe/shape); later calls just load
+    ``.cache/v3/cmu-bvh``; a suffix names a non-default rate/method/recipe/shape); later calls just load
     them. ``data_dir`` (default ``$JLM_ENV_DATA`` or ``../shared/data``) holds ``cmu-bvh/`` or the AMASS
     subsets. ``recipe`` (default: the protocol's, :func:`jlm_env.recipe.recipe_for`) sets the resampling,
     the shortest clip kept, the contact rule and the AMASS body (paper: male, zero betas). Files with too few

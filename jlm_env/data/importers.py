@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from jlm_env.data.floor import FLOOR_MODES
 from jlm_env.data.resample import MODES
 from jlm_env.data.retarget import FOOT_MODES, SOURCE_FPS_RANGE, JointMap, MotionImportError
 from jlm_env.motion import MotionClip
@@ -50,6 +51,10 @@ class ImportOptions:
             None: by rule, :func:`jlm_env.provenance.credit_of`).
         feet: BVH/ASF ankles and toes: 'sole' (the SMPL soles lie as the source soles do), 'shin' or
             'bone' (the earlier ankle -> toe bone rule, for comparison); see :mod:`jlm_env.data.retarget`.
+        floor: how a clip is put on its floor under our contact recipe: 'plane' (a tilted floor levelled,
+            the floor height under the planted SMPL soles, toes that would go through it turned onto it)
+            or 'height' (one floor height 1 cm below the planted toe joints, the rule before cache v3);
+            see :mod:`jlm_env.data.floor`. The released recipe always keeps AvatarJLM's floor.
     """
 
     fps: float = 60.0
@@ -65,6 +70,7 @@ class ImportOptions:
     min_frames: int = 2
     credit: str | None = None
     feet: str = "sole"
+    floor: str = "plane"
 
     def __post_init__(self) -> None:
         if self.resample not in MODES:
@@ -82,6 +88,8 @@ class ImportOptions:
             )
         if self.feet not in FOOT_MODES:
             raise ValueError(f"feet must be one of {FOOT_MODES}, got {self.feet!r}")
+        if self.floor not in FLOOR_MODES:
+            raise ValueError(f"floor must be one of {FLOOR_MODES}, got {self.floor!r}")
         if self.gender not in GENDERS:
             raise ValueError(f"gender must be one of {GENDERS}, got {self.gender!r}")
         if self.asf_spine3 not in ("lowerneck", "thorax"):
