@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from jlm_env.data.contacts import contact_labels, estimate_floor
+from jlm_env.data.floor import toe_joint_floor
 from jlm_env.metrics.kinematic import kinematic_metrics
 from jlm_env.metrics.robustness import robustness_metrics
 from jlm_env.motion import MotionClip
@@ -91,6 +92,13 @@ def floor_of(clip: MotionClip) -> float:
     if clip.floor_height is not None:
         return float(clip.floor_height)
     return estimate_floor(clip.joint_positions, clip.fps, recipe=contact_recipe_of(clip))
+
+
+def toe_joint_floor_of(clip: MotionClip) -> float:
+    """Where the floor is for *joints* (m): the height of a planted toe joint above :func:`floor_of`
+    (:func:`jlm_env.data.floor.toe_joint_floor`), what the training losses' floor terms compare predicted
+    joints with (a floor under the soles would pull the toe joints 1.45 cm into it)."""
+    return toe_joint_floor(clip, floor_of(clip))
 
 
 def contacts_of(clip: MotionClip) -> np.ndarray:

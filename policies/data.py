@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 from jlm_env.motion import MotionClip
-from jlm_env.pipeline import clip_signals, contacts_of, floor_of, target_frames
+from jlm_env.pipeline import clip_signals, contacts_of, target_frames, toe_joint_floor_of
 from jlm_env.pose import rotations_to_pose
 from policies.augment import AugmentConfig, augment_clip, sample_augmentation, sample_factor
 
@@ -27,7 +27,7 @@ BATCH_KEYS: dict[str, str] = {
     "local": "(B, W, 22, 3, 3) target local rotations",
     "positions": "(B, W, 22, 3) target global joint positions (m)",
     "contacts": "(B, W, 4) float GT floor contacts of joints 7, 8, 10, 11",
-    "floor": "(B,) floor height (m)",
+    "floor": "(B,) height of a planted toe joint (m): the floor the losses compare joints with",
     "offsets": "(B, 22, 3) rest offsets of the (augmented) skeleton",
 }
 
@@ -58,7 +58,7 @@ def window_arrays(clip: MotionClip) -> dict[str, np.ndarray]:
         "local": gt.local_rotations.astype(np.float32),
         "positions": gt.joint_positions.astype(np.float32),
         "contacts": contacts_of(clip)[1:].astype(np.float32),
-        "floor": np.float32(floor_of(clip)),
+        "floor": np.float32(toe_joint_floor_of(clip)),
         "offsets": clip.offsets.astype(np.float32),
     }
 

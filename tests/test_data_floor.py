@@ -214,6 +214,18 @@ def test_put_on_floor_modes(synthetic_clip: MotionClip) -> None:
         ImportOptions(floor="tilt")
 
 
+def test_the_losses_floor_is_at_the_planted_toe_joints() -> None:
+    from jlm_env.pipeline import floor_of, toe_joint_floor_of
+    from policies.data import window_arrays
+
+    clip = tilted(standing_walk(LINE), rot_x(1.0))
+    on_soles, on_toes = put_on_floor(clip), put_on_floor(clip, "height")
+    # Under the soles the toe joints of a flat foot stand the toe box's depth (1.45 cm) higher.
+    assert toe_joint_floor_of(on_soles) == pytest.approx(floor_of(on_soles) + 0.0145, abs=1e-4)
+    assert toe_joint_floor_of(on_toes) == floor_of(on_toes)  # the toe-joint floor is that height already
+    assert window_arrays(on_soles[:30])["floor"] == pytest.approx(toe_joint_floor_of(on_soles), abs=1e-6)
+
+
 def test_a_cmu_walk_stands_on_its_floor(shared_data: Path) -> None:
     """07_10 (a walk, 151 frames): its floor climbs 1.08 deg along the path; levelled, its soles on the
     floor and its toes on it at push-off, the ground truth's MuJoCo replay penetrates 0.2 cm on average

@@ -408,6 +408,17 @@ def toes_onto_floor(clip: MotionClip, floor: float | None = None) -> MotionClip:
     return clip.with_(local_rotations=local, metadata=meta)
 
 
+def toe_joint_floor(clip: MotionClip, floor: float) -> float:
+    """The height (m) a planted toe *joint* stands at over ``floor``: on a floor under the soles
+    (``metadata["floor"] == "plane"``), a flat toe box's depth below its joint higher; on the toe-joint
+    floors (``"height"``, the released recipe, clips without the key) ``floor`` itself, as they are
+    defined at the toe joints."""
+    if clip.metadata.get("floor") != "plane":
+        return float(floor)
+    _, toe_pos, toe_half = foot_box(clip.offsets, TOES[0])
+    return float(floor) + float(toe_half[1] - toe_pos[1])
+
+
 def put_on_floor(clip: MotionClip, mode: str = "plane", recipe: str = "ours") -> MotionClip:
     """``clip`` with its floor height and contact labels set
     (:func:`jlm_env.data.contacts.with_floor_and_contacts`), under ``mode="plane"`` and our contact recipe
