@@ -1,10 +1,11 @@
 """The whole cmu-sample test evaluation of every built-in tracker (those with weights), in both modes:
-wall seconds and frames per second per tracker, physics replay included.
+wall seconds and frames per second per tracker, physics replay included; and the batched run again with
+2 worker processes (``evaluate --workers 2``), its speed-up over 1 and whether its figures agree.
 
 ``python -m bench evaluate``; ``python -m bench.evaluate --max-frames 300`` for a quick run (``--tracker``
 and ``--weights NAME=PATH`` pick other trackers or weight files; ``--modes batched`` one mode; ``--bf16``
 adds a batched run with the learned trackers under bf16 autocast, ``evaluate --bf16``, and how far its
-MPJPE is from fp32's).
+MPJPE is from fp32's; ``--workers N`` the parallel run's workers, 0 none).
 """
 
 from __future__ import annotations
@@ -27,8 +28,10 @@ def measure(
     trackers: Sequence[str] | None = None,
     weights: dict[str, str] | None = None,
     bf16: bool = False,
+    workers: int = 1,
 ) -> dict[str, object]:
-    """One fresh evaluation run (no videos) in ``mode``; per-tracker inference/physics seconds."""
+    """One fresh evaluation run (no videos) in ``mode`` with ``workers`` worker processes (1: serial);
+    per-tracker inference/physics seconds (summed over clips: with workers, more than the wall time)."""
     with tempfile.TemporaryDirectory(prefix=f"bench-evaluate-{mode}-") as tmp:
         t0 = time.perf_counter()
         out = run_evaluation(
@@ -42,6 +45,7 @@ def measure(
                 weights=dict(weights or {}),
                 bf16=bf16,
                 progress=True,
+                workers=workers,
             )
         )
         wall = time.perf_counter() - t0
@@ -59,6 +63,7 @@ def measure(
             "MPJPE_cm": round(out.doc["trackers"].get(name, out.doc["ground_truth"])["MPJPE"], 3),
         }
     return {
+        "workers": workers,
         "wall_s": round(wall, 1),
         "frames": frames,
         "clips": max(out.doc["num_clips"].values()),
@@ -73,8 +78,22 @@ def main(
     weights: dict[str, str] | None = None,
     modes: Sequence[str] = ("batched", "streaming"),
     bf16: bool = False,
+    workers: int = 2,
 ) -> None:
-    results: dict[str, object] = {mode: measure(mode, max_frames, trackers, weights) for mode in modes}
+    results: dict[str, object] = {}
+    for mode in modes:
+        results[mode] = one = measure(mode, max_frames, trackers, weights)
+        if mode == "batched" and workers > 1:  # right after the serial run, on the same machine
+            results[f"batched_{workers}_workers"] = many = measure(
+                "batched", max_frames, trackers, weights, workers=workers
+            )
+            results[f"speed_up_{workers}_workers"] = round(one["wall_s"] / many["wall_s"], 2)  # type: ignore[operator]
+            # Equal but for the learned trackers' last bits: a worker runs torch on one thread
+            # (docs/parallel.md).
+            results["workers_agree_MPJPE"] = all(
+                abs(v["MPJPE_cm"] - one["trackers"][n]["MPJPE_cm"]) < 1e-3  # type: ignore[index]
+                for n, v in many["trackers"].items()  # type: ignore[union-attr]
+            )
     if set(modes) == {"batched", "streaming"}:
         b, s = results["batched"]["trackers"], results["streaming"]["trackers"]  # type: ignore[index]
         results["modes_agree_MPJPE"] = all(abs(b[n]["MPJPE_cm"] - s[n]["MPJPE_cm"]) < 1e-3 for n in b)
@@ -99,5 +118,6 @@ if __name__ == "__main__":
     ap.add_argument("--weights", action="append", default=[], metavar="NAME=PATH")
     ap.add_argument("--modes", nargs="+", choices=("batched", "streaming"), default=["batched", "streaming"])
     ap.add_argument("--bf16", action="store_true", help="also a batched run under bf16 autocast")
+    ap.add_argument("--workers", type=int, default=2, help="the parallel batched run's workers (0/1: none)")
     a = ap.parse_args()
-    main(a.max_frames, a.tracker or demo_trackers(), _weights(a.weights), a.modes, a.bf16)
+    main(a.max_frames, a.tracker or demo_trackers(), _weights(a.weights), a.modes, a.bf16, a.workers)

@@ -52,6 +52,10 @@ class EvaluationRequest:
     device: str = "cpu"
     bf16: bool = False  # trackers that support it (the learned ones) run under bf16 autocast
     progress: bool = True
+    # Parallel scoring (jlm_env.evaluation.parallel, docs/parallel.md): workers 1 with "process" is serial.
+    workers: int = 1  # 0: one per CPU
+    backend: str = "process"  # or "ray"
+    ray_address: str | None = None  # --backend ray: a running cluster (else a local one is started)
 
 
 @dataclass
@@ -212,9 +216,10 @@ def run_evaluation(req: EvaluationRequest) -> EvaluationOutcome:
     import time
 
     from jlm_env.data.dataset import load_split
-    from jlm_env.evaluation import harness
+    from jlm_env.evaluation import harness, parallel
     from jlm_env.evaluation.results import RunFolder
 
+    parallel.check_backend(req.backend, req.workers, req.ray_address)
     if req.mode not in harness.MODES:
         raise ValueError(f"--mode must be one of {harness.MODES}, got {req.mode!r}")
     if req.max_frames is not None and req.max_frames < 5:
@@ -276,13 +281,17 @@ def _evaluate(
     """Score, aggregate, render and report a checked request (:func:`run_evaluation`)."""
     import time
 
-    from jlm_env.evaluation import harness
+    from jlm_env.evaluation import harness, parallel
     from jlm_env.evaluation.report import write_report
     from jlm_env.evaluation.results import metrics_document
 
     root = run.root
     physics = harness.PhysicsJudge() if req.physics else None
     prints = {name: tracker.fingerprint for name, tracker in trackers.items()}
+    sources = {(s if isinstance(s, str) else s.name): s for s in req.trackers}
+    setup = parallel.TrackerSetup(
+        {name: sources[name] for name in trackers}, dict(req.weights), req.device, req.bf16
+    )
     evaluations = harness.evaluate_clips(
         run,
         trackers,
@@ -294,6 +303,7 @@ def _evaluate(
         fingerprints=prints,
         reading=recipe.rotation_reading,
         clip_skeletons=req.body_model is not None,
+        pool=parallel.make_pool(req.backend, req.workers, setup, req.ray_address),
     )
     fk_skeletons = {
         name: "each clip's skeleton, from the body-model files" if clip_fk else "its own"
@@ -392,6 +402,9 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         device=args.device,
         bf16=args.bf16,
         progress=not args.quiet,
+        workers=args.workers,
+        backend=args.backend,
+        ray_address=args.ray_address,
     )
     _print_outcome(run_evaluation(req))
     return 0
@@ -577,6 +590,31 @@ def register(subparsers: Any) -> None:
         action="store_true",
         help="run the learned trackers under bf16 autocast: faster on CPUs with AVX512-BF16 "
         "or AMX and on GPUs; figures differ slightly from the fp32 default",
+    )
+    par = p.add_argument_group(
+        "parallel",
+        "Score clips in worker processes, each with one compute thread (docs/parallel.md). The run folder, "
+        "its resuming and metrics.json are those of a serial run.",
+    )
+    par.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        metavar="N",
+        help="clips scored at once: N processes, or the CPUs of a local Ray cluster (0: one per CPU; "
+        "default 1: serial)",
+    )
+    par.add_argument(
+        "--backend",
+        choices=("process", "ray"),
+        default="process",
+        help="process: this machine's processes; ray: tasks on a Ray cluster (pip install 'jlm-env[ray]')",
+    )
+    par.add_argument(
+        "--ray-address",
+        default=None,
+        metavar="ADDR",
+        help="--backend ray: a running cluster (host:port or auto); without it a local one is started",
     )
     _common(p)
     p.set_defaults(func=_cmd_evaluate)

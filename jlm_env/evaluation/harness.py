@@ -12,7 +12,9 @@ Pipeline of one clip of T frames (the shared steps are :mod:`jlm_env.pipeline`'s
 from __future__ import annotations
 
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Generator, Iterator, Mapping, Sequence
+from contextlib import closing
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -42,6 +44,11 @@ MODES: tuple[str, ...] = ("batched", "streaming")
 
 class TrackerOutputError(ValueError):
     """A tracker's output cannot be scored (wrong shape, NaN or inf): never scored as if it were a pose."""
+
+
+class TrackerFailed(RuntimeError):
+    """A tracker raised while predicting a clip: its error, named with the tracker and the clip (a run of
+    hundreds of clips, in worker processes or not, must say which one failed)."""
 
 
 def check_poses(
@@ -175,23 +182,26 @@ CONTACT_LABELS: tuple[str, ...] = tuple(
 
 class PhysicsJudge:
     """MuJoCo replay of a motion (prediction or ground truth) and the physical metrics of a prediction's
-    replay against the ground truth's. One replayer is built per run and re-sized per clip."""
+    replay against the ground truth's. One replayer is built per run (on first use, so that a run whose
+    clips are scored by worker processes builds none here) and re-sized per clip."""
 
     def __init__(self) -> None:
-        from jlm_env.metrics.physical import physical_metrics
-        from jlm_env.physics.replay import Replayer
-
-        self._replayer = Replayer()
-        self._physical_metrics = physical_metrics
+        self._replayer: Any = None
 
     def replay(self, clip: MotionClip, motion: PlacedMotion) -> Any:
+        if self._replayer is None:
+            from jlm_env.physics.replay import Replayer
+
+            self._replayer = Replayer()
         self._replayer.set_offsets(clip.offsets)
         return self._replayer.replay(
             motion.root_translation, motion.local_rotations, floor_of(clip), fps=clip.fps
         )
 
     def metrics(self, pred_replay: Any, gt_replay: Any, fps: float) -> dict[str, float]:
-        return {k: float(v) for k, v in self._physical_metrics(pred_replay, gt_replay, fps).items()}
+        from jlm_env.metrics.physical import physical_metrics
+
+        return {k: float(v) for k, v in physical_metrics(pred_replay, gt_replay, fps).items()}
 
 
 # -------------------------------------------------------------------------------------------- a run
@@ -201,6 +211,74 @@ def fk_skeletons(trackers: Mapping[str, Tracker], clip_skeletons: bool) -> dict[
     """name -> whether :func:`evaluate_clips` gives the tracker each clip's skeleton for its own FK
     (``clip_skeletons`` and the tracker :attr:`~jlm_env.trackers.Tracker.runs_fk`)."""
     return {name: clip_skeletons and tracker.runs_fk for name, tracker in trackers.items()}
+
+
+@dataclass(frozen=True)
+class ClipScoring:
+    """How every clip of a run is scored, beside the trackers and the physics judge: what a worker process
+    needs to score a clip exactly as this process would (:mod:`jlm_env.evaluation.parallel`).
+    ``fingerprints``: name -> what produced its results (:attr:`jlm_env.trackers.Tracker.fingerprint`)."""
+
+    mode: str = "batched"
+    joint_sets: str = "jlm"
+    fingerprints: Mapping[str, str] = field(default_factory=dict)
+    reading: str = "gram-schmidt"
+    clip_skeletons: bool = False
+
+
+def score_clip(
+    trackers: Mapping[str, Tracker],
+    clip: MotionClip,
+    names: Sequence[str],
+    scoring: ClipScoring,
+    physics: PhysicsJudge | None = None,
+) -> Iterator[ClipEvaluation]:
+    """The evaluation of each of ``names`` (trackers and/or GROUND_TRUTH) on one clip, in that order, each
+    as soon as it is scored: the unit of work of a run, serial or in a worker. ``scoring.reading``: how
+    predicted 6D poses are read (:func:`jlm_env.pose.pose_to_rotations`); ``scoring.clip_skeletons``:
+    trackers that run FK of their own run it on the clip's skeleton (:func:`fk_skeletons`). A tracker that
+    raises is a :class:`TrackerFailed` naming it and the clip."""
+    gt_motion = ground_truth_motion(clip)
+    gt_replay = None
+    gt_physics_s = 0.0
+    if physics is not None and names:
+        t0 = time.perf_counter()
+        gt_replay = physics.replay(clip, gt_motion)
+        gt_physics_s = time.perf_counter() - t0
+    for name in names:
+        if name == GROUND_TRUTH:
+            motion, timings = gt_motion, {"physics": gt_physics_s}
+        else:
+            tracker = trackers[name]
+            if scoring.clip_skeletons and tracker.runs_fk:
+                tracker.set_fk_skeleton(clip.offsets)
+            try:
+                motion, seconds = tracker_motion(tracker, clip, scoring.mode, scoring.reading)
+            except TrackerOutputError:
+                raise  # names tracker, clip and frame already
+            except Exception as err:
+                raise TrackerFailed(
+                    f"tracker {name!r} on clip {clip.clip_id}: {type(err).__name__}: {err}"
+                ) from err
+            timings = {"inference": seconds}
+        phys = None
+        if physics is not None:
+            t0 = time.perf_counter()
+            replay = gt_replay if name == GROUND_TRUTH else physics.replay(clip, motion)
+            phys = physics.metrics(replay, gt_replay, clip.fps)
+            if name != GROUND_TRUTH:
+                timings["physics"] = time.perf_counter() - t0
+        ev = score(name, clip, motion, phys, scoring.joint_sets, timings)
+        ev.fingerprint = scoring.fingerprints.get(name, name)
+        yield ev
+
+
+#: Scores pending clips elsewhere (:mod:`jlm_env.evaluation.parallel`): called with the jobs (a clip and the
+#: names still to score on it), the scoring and whether to replay physics; a generator of each
+#: ClipEvaluation as it is done, in any order (closed early, it stops its workers).
+ClipPool = Callable[
+    [Sequence[tuple[MotionClip, list[str]]], ClipScoring, bool], Generator[ClipEvaluation, None, None]
+]
 
 
 def evaluate_clips(
@@ -214,48 +292,36 @@ def evaluate_clips(
     fingerprints: Mapping[str, str] | None = None,
     reading: str = "gram-schmidt",
     clip_skeletons: bool = False,
+    pool: ClipPool | None = None,
 ) -> dict[str, list[ClipEvaluation]]:
-    """Every tracker (and the ground truth, as GROUND_TRUTH) on every clip. A (tracker, clip) pair whose
-    result file exists, with the same fingerprint (``fingerprints[name]``, default the name), is read back,
-    not redone; each new result is saved as soon as it is scored, so an interrupted run resumes where it
-    stopped. ``reading``: how predicted 6D poses are read (:func:`jlm_env.pose.pose_to_rotations`).
-    ``clip_skeletons``: trackers that run FK of their own run it on each clip's skeleton
-    (:func:`fk_skeletons`)."""
+    """Every tracker (and the ground truth, as GROUND_TRUTH) on every clip, in the clips' order. A (tracker,
+    clip) pair whose result file exists, with the same fingerprint (``fingerprints[name]``, default the
+    name), is read back, not redone; each new result is saved as soon as it is scored, so an interrupted run
+    resumes where it stopped. The pending clips are scored here by :func:`score_clip`, or by ``pool``
+    (worker processes, :mod:`jlm_env.evaluation.parallel`, which score them with the same function): this
+    process alone writes the run folder, and the result is the same either way."""
     names = [GROUND_TRUTH, *trackers]
     prints = {n: (fingerprints or {}).get(n, n) for n in names}
-    out: dict[str, list[ClipEvaluation]] = {n: [] for n in names}
-    bar = tqdm(total=len(clips) * len(names), desc=f"evaluate ({mode})", unit="run", disable=not progress)
-    for clip in clips:
-        done = {n: run.load_clip(n, clip.clip_id, prints[n]) for n in names}
-        gt_motion = ground_truth_motion(clip)
-        gt_replay = None
-        gt_physics_s = 0.0
-        if physics is not None and any(ev is None for ev in done.values()):
-            t0 = time.perf_counter()
-            gt_replay = physics.replay(clip, gt_motion)
-            gt_physics_s = time.perf_counter() - t0
-        for name in names:
-            ev = done[name]
-            if ev is None:
-                bar.set_postfix_str(f"{name} {clip.clip_id}")
-                if name == GROUND_TRUTH:
-                    motion, timings = gt_motion, {"physics": gt_physics_s}
-                else:
-                    if clip_skeletons and trackers[name].runs_fk:
-                        trackers[name].set_fk_skeleton(clip.offsets)
-                    motion, seconds = tracker_motion(trackers[name], clip, mode, reading)
-                    timings = {"inference": seconds}
-                phys = None
-                if physics is not None:
-                    t0 = time.perf_counter()
-                    replay = gt_replay if name == GROUND_TRUTH else physics.replay(clip, motion)
-                    phys = physics.metrics(replay, gt_replay, clip.fps)
-                    if name != GROUND_TRUTH:
-                        timings["physics"] = time.perf_counter() - t0
-                ev = score(name, clip, motion, phys, joint_sets, timings)
-                ev.fingerprint = prints[name]
-                run.save_clip(ev)
-            out[name].append(ev)
+    scoring = ClipScoring(mode, joint_sets, prints, reading, clip_skeletons)
+    done = {(n, c.clip_id): run.load_clip(n, c.clip_id, prints[n]) for c in clips for n in names}
+    jobs = [(c, [n for n in names if done[n, c.clip_id] is None]) for c in clips]
+    jobs = [(clip, missing) for clip, missing in jobs if missing]
+    bar = tqdm(
+        total=len(done),
+        initial=sum(ev is not None for ev in done.values()),
+        desc=f"evaluate ({mode})",
+        unit="run",
+        disable=not progress,
+    )
+    if pool is None:
+        results = (ev for clip, todo in jobs for ev in score_clip(trackers, clip, todo, scoring, physics))
+    else:
+        results = pool(jobs, scoring, physics is not None)
+    with closing(results):  # a pool stops its workers when this ends early (an error, Ctrl-C)
+        for ev in results:
+            run.save_clip(ev)
+            done[ev.tracker, ev.clip_id] = ev
+            bar.set_postfix_str(f"{ev.tracker} {ev.clip_id}")
             bar.update(1)
     bar.close()
-    return out
+    return {n: [done[n, c.clip_id] for c in clips] for n in names}
