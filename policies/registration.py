@@ -187,6 +187,10 @@ def _load_checkpoint(path: str | Path, device: str | torch.device) -> dict[str, 
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"weight file {path} does not exist")
+    if torch.device(device).type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(
+            f"device {device!r}: this PyTorch ({torch.__version__}) sees no CUDA device; use --device cpu"
+        )
     try:
         ckpt = torch.load(path, map_location=device, weights_only=True)
     except Exception as err:  # noqa: BLE001 - torch raises many kinds here

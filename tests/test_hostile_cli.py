@@ -75,6 +75,13 @@ def test_usage_errors_are_one_line_with_status_2(shared_data, tmp_path, capsys):
     assert main([*EVAL, "--tracker", "tpose", "--out", str(tmp_path / "run")]) == 0
 
 
+@pytest.mark.skipif(torch.cuda.is_available(), reason="a CUDA device is present")
+def test_cuda_without_a_cuda_device_says_so(shared_data, tmp_path, capsys):
+    assert main([*EVAL, "--tracker", "jlm", "--device", "cuda", "--out", str(tmp_path / "r")]) == 2
+    err = _err(capsys)
+    assert "sees no CUDA device; use --device cpu" in err and err.count("\n") == 1
+
+
 def test_a_wrong_state_dict_names_its_file(shared_data, tmp_path, capsys):
     torch.manual_seed(0)
     path = save_weights(tmp_path / "w.pt", build_model("avatarposer", num_layers=1), "avatarposer")
