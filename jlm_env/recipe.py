@@ -66,12 +66,15 @@ class Recipe:
             if getattr(self, f.name) != getattr(RELEASED, f.name)
         }
 
-    def describe(self) -> str:
-        """One line for summaries: every field, and whether the whole is the released recipe."""
-        parts = ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in asdict(self).items())
-        if self == RELEASED:
+    def describe(self, body: bool = True) -> str:
+        """One line for summaries: every field, and whether the whole is the released recipe. ``body``:
+        the data are AMASS bodies (on other motion the body field does not apply and is left out)."""
+        shown = {k: v for k, v in asdict(self).items() if body or k != "body"}
+        parts = ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in shown.items())
+        differs = [k for k in self.differences() if k in shown]
+        if not differs:
             return f"released AvatarJLM recipe ({parts})"
-        return f"{parts}; differs from the released recipe in: {', '.join(self.differences())}"
+        return f"{parts}; differs from the released recipe in: {', '.join(differs)}"
 
 
 OURS = Recipe()

@@ -40,6 +40,9 @@ def test_paper_protocols_default_to_the_released_recipe_and_each_field_overrides
     assert mixed.rotation_reading == "gram-schmidt" and mixed.contacts == "released"
     assert "differs from the released recipe in: rotation_reading" in mixed.describe()
     assert RELEASED.describe().startswith("released AvatarJLM recipe")
+    # On motion that is not AMASS bodies the body field does not apply and is not shown.
+    assert "body" in OURS.describe() and "body" not in OURS.describe(body=False)
+    assert RELEASED.with_(body="true-shape").describe(body=False).startswith("released AvatarJLM recipe")
     with pytest.raises(ValueError, match="contacts must be one of ours, released"):
         Recipe(contacts="theirs")
     with pytest.raises(ValueError, match="min_frames"):

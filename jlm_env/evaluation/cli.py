@@ -309,7 +309,8 @@ def _evaluate(
         name: "each clip's skeleton, from the body-model files" if clip_fk else "its own"
         for name, clip_fk in harness.fk_skeletons(trackers, req.body_model is not None).items()
     }
-    notes = [f"Recipe: {recipe.describe()}."]
+    amass = any("body_model" in clip.metadata for clip in clips)  # the body field applies to AMASS only
+    notes = [f"Recipe: {recipe.describe(body=amass)}."]
     if skipped_short:
         notes.append(f"{len(skipped_short)} clip(s) with fewer than {recipe.min_frames} frames were skipped.")
     notes += [
