@@ -45,11 +45,35 @@ class FrameKinematics:
     Returned arrays are views of internal buffers, overwritten by the next call: copy what you keep."""
 
     def __init__(self, offsets: np.ndarray, parents: tuple[int, ...] = PARENTS) -> None:
-        self._levels = tree_levels(parents)
+        self._parents = parents
         self._local = np.zeros((NUM_JOINTS, 4, 4))
         self._local[:, 3, 3] = 1.0
         self._glob = np.zeros((NUM_JOINTS, 4, 4))
+        self._make_views()
         self.set_offsets(offsets)
+
+    def _make_views(self) -> None:
+        """Views of the buffers that every call uses, made once (each view costs as much as the small
+        operation done on it): per tree level, (parents' transforms, or their indices where they are not
+        a slice; the level's local transforms; where its global transforms go)."""
+        g, loc = self._glob, self._local
+        self._levels = [
+            (g[ps] if isinstance(ps, slice) else ps, loc[js], g[js]) for js, ps in tree_levels(self._parents)
+        ]
+        self._rot = loc[:, :3, :3]
+        self._positions = g[:, :3, 3]
+        self._global_rot = g[:, :3, :3]
+
+    def __getstate__(self) -> dict:
+        """Pickles the buffers; the views are rebuilt on load (pickled, they would be copies)."""
+        state = self.__dict__.copy()
+        for name in ("_levels", "_rot", "_positions", "_global_rot"):
+            state.pop(name)
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._make_views()
 
     def set_offsets(self, offsets: np.ndarray) -> None:
         offsets = np.asarray(offsets, dtype=np.float64)
@@ -67,7 +91,7 @@ class FrameKinematics:
         b1 = a1 / np.maximum(n1, _EPS)[:, None]
         a2 = a2 - np.einsum("ij,ij->i", b1, a2)[:, None] * b1
         n2 = np.sqrt(np.einsum("ij,ij->i", a2, a2))
-        R = self._local[:, :3, :3]
+        R = self._rot
         if n1.min() <= _EPS or n2.min() <= _EPS:
             R[:] = rot6d_to_matrix(x.reshape(NUM_JOINTS, 6))
             return R
@@ -81,28 +105,28 @@ class FrameKinematics:
 
     def set_rotations(self, local: np.ndarray) -> np.ndarray:
         """Use (22, 3, 3) local rotations as they are."""
-        self._local[:, :3, :3] = local
-        return self._local[:, :3, :3]
+        self._rot[:] = local
+        return self._rot
 
     @property
     def local_rotations(self) -> np.ndarray:
-        return self._local[:, :3, :3]
+        return self._rot
 
     def forward(self, root_translation: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """FK of the current pose: ((22, 3) positions, (22, 3, 3) global rotations)."""
         g = self._glob
         g[0] = self._local[0]
         g[0, :3, 3] = 0.0 if root_translation is None else root_translation
-        for js, ps in self._levels:
-            np.matmul(g[ps], self._local[js], out=g[js])
-        return g[:, :3, 3], g[:, :3, :3]
+        for parents, local, out in self._levels:
+            np.matmul(parents if isinstance(parents, np.ndarray) else g[parents], local, out=out)
+        return self._positions, self._global_rot
 
     @property
     def global_rotations(self) -> np.ndarray:
         """(22, 3, 3) global rotations of the last FK result (a view)."""
-        return self._glob[:, :3, :3]
+        return self._global_rot
 
     def translate(self, delta: np.ndarray) -> np.ndarray:
         """Shift the last FK result by ``delta`` (3,); returns the positions."""
-        self._glob[:, :3, 3] += delta
-        return self._glob[:, :3, 3]
+        self._positions += delta
+        return self._positions

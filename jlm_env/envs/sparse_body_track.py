@@ -46,9 +46,10 @@ from gymnasium import spaces
 
 from jlm_env.data.contacts import HEIGHT_LIMITS, still_threshold
 from jlm_env.envs.frame_kinematics import FrameKinematics
+from jlm_env.envs.ground_truth import ClipTruth, clip_truth, ground_truth_metrics
 from jlm_env.envs.noise import TRACKER_NAMES, TrackerNoise, apply_tracker_noise
 from jlm_env.metrics.kinematic import kinematic_metrics
-from jlm_env.metrics.robustness import CALM_DEGREES, FLIP_DEGREES, robustness_metrics, turn_angles
+from jlm_env.metrics.robustness import CALM_DEGREES, FLIP_DEGREES, robustness_metrics, turn_between
 from jlm_env.motion import CONTACT_JOINTS, MotionClip
 from jlm_env.pipeline import floor_of, target_frames, tracked_poses
 from jlm_env.pose import POSE_DIM, rotations_to_pose
@@ -129,14 +130,14 @@ class EpisodeRecord:
 
 @dataclass
 class Episode:
-    """The episode being played: its record (full length, predictions filled up to ``steps``) and the
-    tracked head positions the body is placed on."""
+    """The episode being played: its record (full length, predictions filled up to ``steps``), the clip it
+    plays with that clip's ground-truth figures, and the tracked head positions the body is placed on."""
 
     record: EpisodeRecord
+    clip: MotionClip
+    truth: ClipTruth  # the clip's per-frame ground-truth figures (jlm_env.envs.ground_truth)
     head: np.ndarray  # (n, 3) tracked head positions (noise included): where head alignment puts the head
-    gt_turn: (
-        np.ndarray
-    )  # (n, 22) deg each ground-truth joint turns into each frame (jlm_env.metrics.robustness)
+    gt_turn: np.ndarray  # (n, 22) deg each ground-truth joint turns into each frame (from the one before)
     steps: int = 0
     last_global: np.ndarray | None = None  # (22, 3, 3) global rotations of the last step's prediction
 
@@ -470,8 +471,8 @@ class SparseBodyTrackEnv(gym.Env):
             contacts=np.zeros((n, len(CONTACT_JOINTS)), dtype=bool),
             penetration=np.zeros(n),
         )
-        gt_turn = turn_angles(clip.global_rotations[start - 1 : stop])  # from the frame before the first
-        return Episode(record, head, gt_turn)
+        truth = clip_truth(clip, self.fps)
+        return Episode(record, clip, truth, head, gt_turn=truth.turn[start - 1 : stop - 1])
 
     def _tracking(self, clip: MotionClip, start: int, stop: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """What the trackers report of target frames ``start..stop-1``, noise included: the (n, 54) signal,
@@ -526,13 +527,14 @@ class SparseBodyTrackEnv(gym.Env):
         k = ep.steps
         local, trans, pos = self._place(self._check_action(action), ep)
         turn = self._turn(ep)
-        ep.store(local, trans, pos, *self._contacts(ep, local, trans, pos))
+        contacts, penetration = self._contacts(ep, local, trans, pos)
+        ep.store(local, trans, pos, contacts, penetration)
         errors = joint_distances(pos, ep.record.gt_positions[k])
         mpjpe = float(errors.sum() / NUM_JOINTS)  # errors.mean() without its per-call overhead
         terminated = self.terminate_mpjpe is not None and mpjpe > self.terminate_mpjpe
         truncated = not terminated and ep.over
         nxt = ep.next_frame
-        info = self._step_info(ep, k, nxt, errors, mpjpe, turn)
+        info = self._step_info(ep, k, nxt, errors, mpjpe, turn, contacts, penetration)
         if terminated or truncated:
             info.update(self.episode_summary())
         if self.render_mode == "human":
@@ -574,28 +576,37 @@ class SparseBodyTrackEnv(gym.Env):
     def _turn(self, ep: Episode) -> np.ndarray:
         """(22,) deg each predicted joint's global rotation turns from the previous step (0 at the first)."""
         glob = self._kin.global_rotations
-        last, ep.last_global = ep.last_global, glob.copy()
-        if last is None:
+        if ep.last_global is None:
+            ep.last_global = glob.copy()
             return np.zeros(NUM_JOINTS)
-        return turn_angles(np.stack([last, glob]))[0]
+        turn = turn_between(ep.last_global, glob)
+        ep.last_global[:] = glob  # the buffer is the episode's: no copy per step
+        return turn
 
     def _reward(self, mpjpe: float) -> float:
         """The frame's reward from its MPJPE (m), by ``reward``."""
         return -mpjpe if self.reward_kind == "mpjpe" else float(np.exp(-10.0 * mpjpe))
 
     def _step_info(
-        self, ep: Episode, k: int, nxt: int, errors: np.ndarray, mpjpe: float, turn: np.ndarray
+        self,
+        ep: Episode,
+        k: int,
+        nxt: int,
+        errors: np.ndarray,
+        mpjpe: float,
+        turn: np.ndarray,
+        contacts: np.ndarray,
+        penetration: float,
     ) -> dict[str, Any]:
         """The info of step ``k`` (module docstring); its tracker fields describe frame ``nxt``, the next
-        observation's."""
-        rec = ep.record
+        observation's. ``contacts`` is the step's own array (the record holds a copy)."""
         return {
             **self._base_info(nxt),
-            "frame": rec.start_frame + k,
+            "frame": ep.record.start_frame + k,
             "mpjpe": mpjpe,
             "joint_errors": errors,
-            "contacts": rec.contacts[k].copy(),
-            "penetration": float(rec.penetration[k]),
+            "contacts": contacts,
+            "penetration": float(penetration),
             "turn": float(turn.max()),
             "flip": bool(k > 0 and ((turn > FLIP_DEGREES) & (ep.gt_turn[k] < CALM_DEGREES)).any()),
         }
@@ -640,9 +651,11 @@ class SparseBodyTrackEnv(gym.Env):
     def episode_summary(self) -> dict[str, Any]:
         """``metrics``, ``ground_truth_metrics`` and ``record`` of the episode so far (what the last
         step's info carries)."""
+        ep = self._require_episode("no episode yet: call reset()")
         rec = self.episode_record()
         if rec.num_frames == 0:
             raise RuntimeError("no frame predicted yet in this episode")
+        start, stop = rec.start_frame, rec.start_frame + rec.num_frames
         metrics = kinematic_metrics(
             rec.pred_positions,
             rec.gt_positions,
@@ -650,9 +663,14 @@ class SparseBodyTrackEnv(gym.Env):
             rec.gt_local_rotations,
             rec.floor_height,
             self.fps,
+            gt_axis_angle=ep.truth.axis_angles(ep.clip)[start:stop],
         )
-        metrics.update(robustness_metrics(rec.pred_local_rotations, rec.gt_local_rotations))
-        gt_metrics, gt_replay = self._ground_truth_results(rec)
+        metrics.update(
+            robustness_metrics(
+                rec.pred_local_rotations, rec.gt_local_rotations, gt_turn=ep.truth.turn[start : stop - 1]
+            )
+        )
+        gt_metrics, gt_replay = self._ground_truth_results(ep, rec)
         if self.physics:
             from jlm_env.metrics.physical import physical_metrics
 
@@ -660,28 +678,20 @@ class SparseBodyTrackEnv(gym.Env):
             metrics.update(physical_metrics(pred, gt_replay, self.fps))
         return {"metrics": metrics, "ground_truth_metrics": dict(gt_metrics), "record": rec}
 
-    def _ground_truth_results(self, rec: EpisodeRecord) -> tuple[dict[str, float], Any]:
-        """The ground truth's own metrics and (with physics) its batched replay for these frames, cached per
-        segment: they do not depend on the agent, and replaying the same clip again is the common case."""
+    def _ground_truth_results(self, ep: Episode, rec: EpisodeRecord) -> tuple[dict[str, float], Any]:
+        """The ground truth's own metrics and (with physics) its replay arrays for these frames, from the
+        clip's per-frame figures (:mod:`jlm_env.envs.ground_truth`: replayed once per clip, shared by every
+        env in the process), kept per segment: they do not depend on the agent."""
         key = (rec.clip_id, rec.start_frame, rec.num_frames, self.physics, self.physics_residual)
         if key not in self._gt_cache:
-            gt_metrics = kinematic_metrics(
-                rec.gt_positions,
-                rec.gt_positions,
-                rec.gt_local_rotations,
-                rec.gt_local_rotations,
-                rec.floor_height,
-                self.fps,
-            )
-            gt_metrics.update(robustness_metrics(rec.gt_local_rotations, rec.gt_local_rotations))
+            start, stop = rec.start_frame, rec.start_frame + rec.num_frames
             gt_replay = None
             if self.physics:
-                from jlm_env.metrics.physical import physical_metrics
-
-                gt_replay = self._phys.ground_truth(
-                    rec.gt_root_translation, rec.gt_local_rotations, self.fps, residual=self.physics_residual
-                )
-                gt_metrics.update(physical_metrics(gt_replay, gt_replay, self.fps))
+                whole = ep.truth.replay(self._phys, ep.clip, self.fps, self.physics_residual)
+                gt_replay = whole.frames(start, stop)
+            gt_metrics = ground_truth_metrics(
+                ep.clip, ep.truth, start, stop, rec.floor_height, self.fps, gt_replay
+            )
             if len(self._gt_cache) >= GT_CACHE_SIZE:
                 self._gt_cache.pop(next(iter(self._gt_cache)))
             self._gt_cache[key] = (gt_metrics, gt_replay)

@@ -10,13 +10,14 @@ over the stored frames (what ``replay(residual=True)`` does), giving a :class:`E
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import mujoco
 import numpy as np
 
 from jlm_env.metrics.physical import CONTACT_HEIGHT
 from jlm_env.physics.replay import Replayer
+from jlm_env.skeleton import NUM_JOINTS
 
 #: FOOT_GEOMS columns (L_Ankle, L_Foot, R_Ankle, R_Foot) in the env's contact order, joints (7, 8, 10, 11).
 CONTACT_ORDER = [0, 2, 1, 3]
@@ -33,6 +34,25 @@ class EpisodeReplay:
     foot_geom_height: np.ndarray  # (N, 4)
     foot_geom_xy: np.ndarray  # (N, 4, 2)
     residual_force: np.ndarray | None  # (N,) N
+
+    def frames(self, start: int, stop: int) -> EpisodeReplay:
+        """Frames ``start..stop-1`` as a replay of them alone would give them: the same per-frame arrays,
+        and the residual NaN at the first and last frame (no second difference there)."""
+        force = None
+        if self.residual_force is not None:
+            force = self.residual_force[start:stop].copy()
+            force[[0, -1]] = np.nan
+        return replace(
+            self,
+            lowest_height=self.lowest_height[start:stop],
+            foot_height=self.foot_height[start:stop],
+            foot_geom_height=self.foot_geom_height[start:stop],
+            foot_geom_xy=self.foot_geom_xy[start:stop],
+            residual_force=force,
+        )
+
+    def without_residual(self) -> EpisodeReplay:
+        return replace(self, residual_force=None)
 
 
 class StepPhysics:
@@ -52,6 +72,7 @@ class StepPhysics:
         state = self.__dict__.copy()
         state["replayer"] = None
         state["_quat_views"] = None
+        state["_data_views"] = None
         return state
 
     def __setstate__(self, state: dict) -> None:
@@ -59,19 +80,31 @@ class StepPhysics:
         self.replayer = Replayer()
         if self._offsets is not None:
             self.replayer.set_offsets(self._offsets)
-        self._quat_views = self._views()
+        self._bind_views()
 
-    def _views(self) -> list[np.ndarray]:
-        """Views into MjData's qpos, one per joint quaternion (SMPL order)."""
-        qpos = self.replayer.data.qpos
-        return [qpos[int(c) : int(c) + 4] for c in self.replayer.quat_columns.reshape(-1, 4)[:, 0]]
+    def _bind_views(self) -> None:
+        """Views used every step, made once (MjData's arrays never move; each view costs as much as the
+        small copy done through it):
+
+        - ``_quat_views``: per joint (SMPL order), its quaternion in ``qpos`` and its (9,) row of the
+          matrix buffer ``_mats`` that :meth:`_fill_quats` converts into it;
+        - ``_data_views``: ``qpos``, the root position in it and the humanoid geoms' frames."""
+        r = self.replayer
+        d = r.data
+        self._mats = np.zeros((NUM_JOINTS, 9))
+        quats = [d.qpos[int(c) : int(c) + 4] for c in r.quat_columns.reshape(-1, 4)[:, 0]]
+        self._quat_views = list(zip(quats, self._mats, strict=True))
+        ids, cols = r.geom_ids, r.root_position_columns
+        geoms = slice(ids[0], ids[-1] + 1) if (np.diff(ids) == 1).all() else ids
+        root = slice(cols[0], cols[0] + 3) if (np.diff(cols) == 1).all() else cols
+        self._data_views = (d.qpos, d.qpos[root], d.geom_xpos[geoms], d.geom_xmat[geoms])
 
     def begin(self, num_frames: int, floor_height: float) -> None:
         r = self.replayer
         G = len(r.geom_ids)
         self._floor = float(floor_height)
         self._qpos = np.zeros((num_frames, r.model.nq))
-        self._quat_views = self._views()
+        self._bind_views()
         self._xpos = np.zeros((num_frames, G, 3))
         self._xmat = np.zeros((num_frames, G, 9))
         self._lowest = np.zeros(num_frames)
@@ -84,14 +117,16 @@ class StepPhysics:
     ) -> tuple[np.ndarray, float]:
         """Frame k of the episode: returns (contacts (4,) bool in joint order 7, 8, 10, 11, penetration m)."""
         r = self.replayer
-        d = r.data
-        self._fill_qpos(root_translation, local_rotations)
-        self._qpos[k] = d.qpos
-        mujoco.mj_kinematics(r.model, d)
-        xpos, xmat = d.geom_xpos[r.geom_ids], d.geom_xmat[r.geom_ids]
+        qpos, root, geom_xpos, geom_xmat = self._data_views
+        root[:] = root_translation
+        root[2] -= self._floor
+        self._fill_quats(local_rotations)
+        self._qpos[k] = qpos
+        mujoco.mj_kinematics(r.model, r.data)
+        xpos, xmat = self._xpos[k], self._xmat[k]
+        xpos[:] = geom_xpos
+        xmat[:] = geom_xmat
         bottom = r.geom_bottoms(xpos, xmat)  # the replayer's exact bottom heights (same formula as replay())
-        self._xpos[k] = xpos
-        self._xmat[k] = xmat
         lowest = float(bottom.min())
         self._lowest[k] = lowest
         feet = bottom[r.foot_cols]
@@ -100,18 +135,13 @@ class StepPhysics:
         self._n = k + 1
         return feet[CONTACT_ORDER] < CONTACT_HEIGHT, max(0.0, -lowest)
 
-    def _fill_qpos(self, trans: np.ndarray, local: np.ndarray) -> None:
-        """``Replayer.qpos_from_pose`` for one frame, written into ``data.qpos`` with MuJoCo's own
-        matrix -> quaternion per joint (batched numpy costs more for a single frame). Same layout; a
-        quaternion may differ from the batched one in sign only (the same rotation)."""
-        r = self.replayer
-        qpos = r.data.qpos
-        cols = r.root_position_columns
-        qpos[cols] = trans
-        qpos[cols[2]] -= self._floor
-        flat = np.ascontiguousarray(local, dtype=np.float64).reshape(len(local), 9)
-        for view, mat in zip(self._quat_views, flat, strict=True):
-            mujoco.mju_mat2Quat(view, mat)
+    def _fill_quats(self, local: np.ndarray) -> None:
+        """The joint quaternions of ``Replayer.qpos_from_pose`` for one frame, written into ``data.qpos``
+        with MuJoCo's own matrix -> quaternion per joint (batched numpy costs more for a single frame).
+        A quaternion may differ from the batched one in sign only (the same rotation)."""
+        self._mats.reshape(NUM_JOINTS, 3, 3)[:] = local
+        for quat, mat in self._quat_views:
+            mujoco.mju_mat2Quat(quat, mat)
 
     def episode(self, fps: float, residual: bool = True) -> EpisodeReplay:
         """The arrays of the frames stepped so far (and the root residual over them)."""
@@ -133,6 +163,18 @@ class StepPhysics:
 
     def ground_truth(
         self, root_translation: np.ndarray, local_rotations: np.ndarray, fps: float, residual: bool = True
-    ):
-        """The ground truth replayed the batched way (:meth:`Replayer.replay`)."""
-        return self.replayer.replay(root_translation, local_rotations, self._floor, fps, residual=residual)
+    ) -> EpisodeReplay:
+        """The ground truth replayed the batched way (:meth:`Replayer.replay`, without the contact lists
+        the metrics do not read), as the arrays :meth:`episode` gives."""
+        r = self.replayer.replay(
+            root_translation, local_rotations, self._floor, fps, residual=residual, contacts=False
+        )
+        return EpisodeReplay(
+            fps=r.fps,
+            body_weight=r.body_weight,
+            lowest_height=r.lowest_height,
+            foot_height=r.foot_height,
+            foot_geom_height=r.foot_geom_height,
+            foot_geom_xy=r.foot_geom_xy,
+            residual_force=r.residual_force,
+        )

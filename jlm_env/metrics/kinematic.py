@@ -36,11 +36,65 @@ UNITS: dict[str, str] = {
 }
 
 
-def mpjre(pred_local: np.ndarray, gt_local: np.ndarray, wrap: bool = False) -> float:
+#: scipy orthonormalises a matrix whose R R^T is off the identity by more than this (and refuses det <= 0).
+_ORTHONORMAL_ATOL = 1e-12
+
+
+def joint_axis_angles(local: np.ndarray) -> np.ndarray:
+    """(T, 21, 3) axis-angles of joints 1..21 of (T, 22, 3, 3) local rotations: what MPJRE compares.
+
+    :func:`jlm_env.rotations.matrix_to_axis_angle`'s numbers, about twice as fast on proper rotations
+    orthonormal to rounding (every pose here: Gram-Schmidt outputs and imported clips): scipy's own checks
+    (determinant, then R R^T against the identity, an SVD for the matrices that fail) leave such matrices
+    as they are, so after this stricter check they are skipped (``assume_valid``)."""
+    joints = np.asarray(local, dtype=np.float64)[:, 1:22]
+    R = joints.reshape(-1, 3, 3)
+    out_shape = joints.shape[:-2] + (3,)
+    if len(R) and _proper_orthonormal(R):
+        from scipy.spatial.transform import Rotation
+
+        try:
+            return Rotation.from_matrix(R, assume_valid=True).as_rotvec().reshape(out_shape)
+        except TypeError:  # a scipy without assume_valid
+            pass
+    return matrix_to_axis_angle(R).reshape(out_shape)
+
+
+def _proper_orthonormal(R: np.ndarray) -> bool:
+    """Whether every (N, 3, 3) matrix has orthonormal rows to ``_ORTHONORMAL_ATOL`` and determinant +1."""
+    rows = [R[:, 0], R[:, 1], R[:, 2]]
+    for i in range(3):
+        for j in range(i, 3):
+            if np.abs(_dot(rows[i], rows[j]) - float(i == j)).max() > _ORTHONORMAL_ATOL:
+                return False
+    # Orthonormal rows: the determinant r0 . (r1 x r2) is +1 or -1.
+    r1, r2 = rows[1], rows[2]
+    cross = r1[:, [1, 2, 0]] * r2[:, [2, 0, 1]] - r1[:, [2, 0, 1]] * r2[:, [1, 2, 0]]
+    return bool(_dot(rows[0], cross).min() > 0.0)
+
+
+def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(N,) row-wise dot products of two (N, 3) arrays."""
+    return np.einsum("ni,ni->n", a, b)
+
+
+def mpjre(
+    pred_local: np.ndarray,
+    gt_local: np.ndarray,
+    wrap: bool = False,
+    pred_axis_angle: np.ndarray | None = None,
+    gt_axis_angle: np.ndarray | None = None,
+) -> float:
     """Mean absolute difference of axis-angle components of joints 1..21, in degrees.
 
-    ``wrap=True`` wraps component differences to [-pi, pi] as some codebases do (not the default)."""
-    d = matrix_to_axis_angle(pred_local[:, 1:22]) - matrix_to_axis_angle(gt_local[:, 1:22])
+    ``wrap=True`` wraps component differences to [-pi, pi] as some codebases do (not the default).
+    ``pred_axis_angle``/``gt_axis_angle``: the (T, 21, 3) axis-angles of joints 1..21 when already known
+    (the environment keeps the ground truth's per clip), instead of converting the rotations again."""
+    if pred_axis_angle is None:
+        pred_axis_angle = joint_axis_angles(pred_local)
+    if gt_axis_angle is None:
+        gt_axis_angle = joint_axis_angles(gt_local)
+    d = pred_axis_angle - gt_axis_angle
     if wrap:
         d = (d + np.pi) % (2 * np.pi) - np.pi
     return float(np.mean(np.abs(d)) * 180.0 / np.pi)
@@ -105,16 +159,19 @@ def kinematic_metrics(
     fps: float = 60.0,
     joint_sets: str = "jlm",
     wrap_mpjre: bool = False,
+    pred_axis_angle: np.ndarray | None = None,
+    gt_axis_angle: np.ndarray | None = None,
 ) -> dict[str, float]:
     """All section-6 metrics of one sequence. ``joint_sets`` picks the upper/lower split: 'jlm' (the
-    AvatarJLM sets, default) or 'agrol' (root in the lower body)."""
+    AvatarJLM sets, default) or 'agrol' (root in the lower body). ``pred_axis_angle``/``gt_axis_angle``:
+    see :func:`mpjre`."""
     if pred_pos.shape != gt_pos.shape:
         raise ValueError(f"prediction {pred_pos.shape} and ground truth {gt_pos.shape} differ in shape")
     if joint_sets not in JOINT_SETS:
         raise ValueError(f"joint_sets must be one of {sorted(JOINT_SETS)}, got {joint_sets!r}")
     upper, lower = JOINT_SETS[joint_sets]
     return {
-        "MPJRE": mpjre(pred_local, gt_local, wrap=wrap_mpjre),
+        "MPJRE": mpjre(pred_local, gt_local, wrap_mpjre, pred_axis_angle, gt_axis_angle),
         "MPJPE": position_error(pred_pos, gt_pos),
         "MPJVE": mpjve(pred_pos, gt_pos, fps),
         "Jitter": jitter(pred_pos, fps),

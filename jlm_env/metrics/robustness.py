@@ -26,7 +26,13 @@ def turn_angles(glob: np.ndarray) -> np.ndarray:
     """(T, J, 3, 3) global rotations -> (T-1, J) angle (deg) of each joint's turn from the previous frame:
     the angle of R(t-1)^T R(t)."""
     glob = np.asarray(glob, dtype=np.float64)
-    cos = (np.einsum("tjab,tjab->tj", glob[:-1], glob[1:]) - 1.0) / 2.0  # trace(A^T B) = sum A * B
+    return turn_between(glob[:-1], glob[1:])
+
+
+def turn_between(before: np.ndarray, after: np.ndarray) -> np.ndarray:
+    """(..., J) angle (deg) of each R_before^T R_after from two (..., J, 3, 3) sets of rotations (one
+    frame's pair in the environment's steps, every pair of consecutive frames in :func:`turn_angles`)."""
+    cos = (np.einsum("...ab,...ab->...", before, after) - 1.0) / 2.0  # trace(A^T B) = sum A * B
     return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
 
 
@@ -39,11 +45,20 @@ def flip_mask(
     return np.concatenate([[False], flips])
 
 
-def robustness_metrics(pred_local: np.ndarray, gt_local: np.ndarray) -> dict[str, float]:
+def robustness_metrics(
+    pred_local: np.ndarray,
+    gt_local: np.ndarray,
+    pred_turn: np.ndarray | None = None,
+    gt_turn: np.ndarray | None = None,
+) -> dict[str, float]:
     """``Flips`` (frames) and ``MaxTurn`` (deg/frame) of a prediction, from (T, 22, 3, 3) local rotations of
-    the prediction and of the ground truth (scoring the ground truth against itself gives its own MaxTurn)."""
-    pred_turn = turn_angles(global_rotations(pred_local))
-    gt_turn = turn_angles(global_rotations(gt_local))
+    the prediction and of the ground truth (scoring the ground truth against itself gives its own MaxTurn).
+    ``pred_turn``/``gt_turn``: their (T-1, 22) :func:`turn_angles` when already known (the environment
+    keeps the ground truth's per clip), instead of computing them from the rotations."""
+    if pred_turn is None:
+        pred_turn = turn_angles(global_rotations(pred_local))
+    if gt_turn is None:
+        gt_turn = turn_angles(global_rotations(gt_local))
     if pred_turn.size == 0:
         return {"Flips": 0.0, "MaxTurn": float("nan")}
     return {"Flips": float(flip_mask(pred_turn, gt_turn).sum()), "MaxTurn": float(pred_turn.max())}

@@ -33,8 +33,26 @@ _BOX_CORNERS = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz
 
 
 def matrices_to_quats(R: np.ndarray) -> np.ndarray:
-    """(..., 3, 3) rotations -> (..., 4) unit quaternions wxyz with w >= 0 (Shepperd's method in numpy: about
-    4x faster than scipy's, which also checks determinants; the replay's largest cost otherwise)."""
+    """(..., 3, 3) rotations -> (..., 4) unit quaternions wxyz with w >= 0, by Shepperd's method: the largest
+    of the trace and the diagonal picks the stable formula, the result is normalised, nothing is
+    orthonormalised (a matrix off a rotation by e gives a quaternion off by O(e)).
+
+    scipy's ``Rotation.from_matrix(assume_valid=True)`` is this method in compiled code, 5x faster than
+    numpy (scipy's default also checks determinants and orthonormalises); a scipy without
+    ``assume_valid`` gets :func:`shepperd_quats`, the same numbers to rounding."""
+    R = np.asarray(R, dtype=np.float64)
+    from scipy.spatial.transform import Rotation
+
+    try:
+        rot = Rotation.from_matrix(R.reshape(-1, 3, 3), assume_valid=True)
+        q = rot.as_quat(canonical=True, scalar_first=True)
+    except TypeError:  # an older scipy
+        return shepperd_quats(R)
+    return q.reshape(R.shape[:-2] + (4,))
+
+
+def shepperd_quats(R: np.ndarray) -> np.ndarray:
+    """:func:`matrices_to_quats` in numpy."""
     R = np.asarray(R, dtype=np.float64)
     m00, m01, m02 = R[..., 0, 0], R[..., 0, 1], R[..., 0, 2]
     m10, m11, m12 = R[..., 1, 0], R[..., 1, 1], R[..., 1, 2]
@@ -289,9 +307,8 @@ class Replayer:
         R = xmat.reshape(lead + (-1, 3, 3))
         down = np.array([0.0, 0.0, 1.0])
         b, c, s = self._boxes, self._caps, self._spheres
-        corners = xpos[..., b, None, :] + np.einsum(
-            "...gij,gkj->...gki", R[..., b, :, :], _BOX_CORNERS[None] * size[b, None, :]
-        )
+        local = (_BOX_CORNERS[None] * size[b, None, :]).transpose(0, 2, 1)  # (boxes, 3, 8)
+        corners = xpos[..., b, None, :] + np.swapaxes(np.matmul(R[..., b, :, :], local), -1, -2)
         axis = R[..., c, :, :][..., 2] * size[c, 1, None]
         caps = (
             np.stack([xpos[..., c, :] + axis, xpos[..., c, :] - axis], axis=-2)
@@ -376,9 +393,12 @@ class Replayer:
         floor_height: float = 0.0,
         fps: float = 60.0,
         residual: bool = True,
+        contacts: bool = True,
     ) -> ReplayResult:
         """Replay a sequence: kinematics + collision per frame, heights in numpy over all frames, and (if
-        ``residual``) the root residual force of :mod:`jlm_env.physics.residual`."""
+        ``residual``) the root residual force of :mod:`jlm_env.physics.residual`. ``contacts=False`` skips
+        ``mj_collision``: the contact lists come back empty, every height and the residual are the same
+        (what :func:`jlm_env.metrics.physical.physical_metrics` reads)."""
         if not (np.isfinite(fps) and fps > 0):
             raise ValueError(f"fps must be positive, got {fps}")
         qpos = self.qpos_from_pose(root_translation, local_rotations, floor_height)
@@ -393,9 +413,11 @@ class Replayer:
         for t in range(T):
             d.qpos[:] = qpos[t]
             mujoco.mj_kinematics(m, d)
-            mujoco.mj_collision(m, d)
             xpos_all[t] = d.geom_xpos
             xmat_all[t] = d.geom_xmat
+            if not contacts:
+                continue
+            mujoco.mj_collision(m, d)
             n = d.ncon
             if n:
                 con = d.contact

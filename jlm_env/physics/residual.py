@@ -11,6 +11,14 @@
 
 Not used on purpose: ``mj_inverse`` with MuJoCo's soft contacts, whose forces depend on penetration depth
 and solver settings rather than on what the motion needs.
+
+Cost: the per-frame loop only calls MuJoCo and copies out the free joint's rows, the root's pose and the
+centre of mass; every other step is numpy over all frames. Where nothing passive or constrained acts on the
+body as a whole (:func:`root_rows_are_rne`, true for the SMPL humanoid), the free joint's rows of
+``mj_inverse`` are those of the recursive Newton-Euler pass alone, and the loop runs just the stages that
+pass needs (``mj_kinematics``, ``mj_comPos``, ``mj_comVel``, ``mj_rne``: about half of ``mj_inverse``'s
+time, which also builds and factorises the mass matrix). The contact fit keeps one ``nnls`` per frame with
+support points near the floor, built from those points' columns only.
 """
 
 from __future__ import annotations
@@ -105,6 +113,33 @@ def explain_wrench(
     return w[:3], w[3:] * torque_length
 
 
+def root_rows_are_rne(model: mujoco.MjModel) -> bool:
+    """Whether the free joint's rows of ``mj_inverse`` (contacts off) are the recursive Newton-Euler
+    forces plus armature times acceleration: nothing passive or constrained acts on the body as a whole
+    (no equality constraints, tendons, flexes, fluid, gravity compensation, and no damping, stiffness or
+    friction loss on the free joint). Joint-level damping or limits elsewhere only touch their own rows."""
+    root_dofs = slice(int(model.jnt_dofadr[0]), int(model.jnt_dofadr[0]) + 6)
+    return bool(
+        model.neq == 0
+        and model.ntendon == 0
+        and model.nflex == 0
+        and model.opt.density == 0
+        and model.opt.viscosity == 0
+        and not model.body_gravcomp.any()
+        and not model.dof_damping[root_dofs].any()
+        and not model.dof_frictionloss[root_dofs].any()
+        and model.jnt_stiffness[0] == 0
+    )
+
+
+def _newton_euler(m: mujoco.MjModel, d: mujoco.MjData) -> None:
+    """``qfrc_inverse`` = M(qpos) qacc + bias forces (armature excluded): the stages ``mj_rne`` needs."""
+    mujoco.mj_kinematics(m, d)
+    mujoco.mj_comPos(m, d)
+    mujoco.mj_comVel(m, d)
+    mujoco.mj_rne(m, d, 1, d.qfrc_inverse)
+
+
 class ResidualSolver:
     """Root-residual physics on a humanoid model (shared with the replayer: contacts are switched off only
     while :meth:`root_wrench` runs)."""
@@ -121,6 +156,8 @@ class ResidualSolver:
         self._quat_q = np.concatenate([[3], model.jnt_qposadr[balls]]).astype(int)
         self._quat_v = np.concatenate([[3], model.jnt_dofadr[balls]]).astype(int)
         self.body_weight = float(model.body_mass.sum() * np.linalg.norm(model.opt.gravity))
+        #: The free joint's rows come from the Newton-Euler pass alone (else: the whole mj_inverse).
+        self.rne_only = root_rows_are_rne(model)
 
     def velocities(self, qpos: np.ndarray, fps: float) -> np.ndarray:
         """(T-1, nv) qvel of each step t -> t+1 (as ``mj_differentiatePos``, vectorised)."""
@@ -137,7 +174,6 @@ class ResidualSolver:
     def root_wrench(self, qpos: np.ndarray, fps: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Net external force (T, 3) and torque about the centre of mass (T, 3) the motion needs, and the
         centre of mass (T, 3); NaN at the first and last frame."""
-        m, d = self.model, self.data
         T = len(qpos)
         force = np.full((T, 3), np.nan)
         torque = np.full((T, 3), np.nan)
@@ -147,24 +183,47 @@ class ResidualSolver:
         v = self.velocities(qpos, fps)
         qvel = v[:-1]  # velocity at frames 1..T-2 (backward difference)
         qacc = (v[1:] - v[:-1]) * fps
+        gen, rot, origin, centre = self._free_joint_inverse(qpos[1:-1], qvel, qacc)
+        f = gen[:, 0:3]
+        tau_origin = np.matmul(rot, gen[:, 3:6, None])[..., 0]  # the rotational rows are in the root's frame
+        force[1:-1] = f
+        torque[1:-1] = tau_origin + np.cross(origin - centre, f)
+        com[1:-1] = centre
+        return force, torque, com
+
+    def _free_joint_inverse(
+        self, qpos: np.ndarray, qvel: np.ndarray, qacc: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Inverse dynamics of each frame (contacts off): the free joint's 6 rows of ``qfrc_inverse``
+        (F, 6), the root body's rotation (F, 3, 3) and origin (F, 3), and the centre of mass (F, 3)."""
+        m, d = self.model, self.data
+        F = len(qpos)
+        gen = np.empty((F, 6))
+        rot = np.empty((F, 9))
+        origin = np.empty((F, 3))
+        centre = np.empty((F, 3))
+        b = self.root_body
+        # MjData's arrays are fixed views: bind them once, outside the loop.
+        d_qpos, d_qvel, d_qacc, d_frc = d.qpos, d.qvel, d.qacc, d.qfrc_inverse
+        d_xmat, d_xpos, d_com = d.xmat[b], d.xpos[b], d.subtree_com[b]
+        inverse = _newton_euler if self.rne_only else mujoco.mj_inverse
         saved = m.opt.disableflags
         m.opt.disableflags = saved | mujoco.mjtDisableBit.mjDSBL_CONTACT
-        b = self.root_body
         try:
-            for i in range(T - 2):
-                d.qpos[:] = qpos[i + 1]
-                d.qvel[:] = qvel[i]
-                d.qacc[:] = qacc[i]
-                mujoco.mj_inverse(m, d)
-                f = d.qfrc_inverse[0:3]
-                tau_origin = d.xmat[b].reshape(3, 3) @ d.qfrc_inverse[3:6]
-                c = d.subtree_com[b]
-                force[i + 1] = f
-                torque[i + 1] = tau_origin + np.cross(d.xpos[b] - c, f)
-                com[i + 1] = c
+            for i in range(F):
+                d_qpos[:] = qpos[i]
+                d_qvel[:] = qvel[i]
+                d_qacc[:] = qacc[i]
+                inverse(m, d)
+                gen[i] = d_frc[0:6]
+                rot[i] = d_xmat
+                origin[i] = d_xpos
+                centre[i] = d_com
         finally:
             m.opt.disableflags = saved
-        return force, torque, com
+        if self.rne_only:
+            gen += m.dof_armature[0:6] * qacc[:, 0:6]  # what mj_inverse adds to the Newton-Euler forces
+        return gen, rot.reshape(F, 3, 3), origin, centre
 
     def solve(
         self,
@@ -183,18 +242,18 @@ class ResidualSolver:
         T = len(qpos)
         explained_f = np.zeros((T, 3))
         explained_t = np.zeros((T, 3))
-        near = points[..., 2] < support_height
-        frames = np.flatnonzero(near.any(axis=1) & np.isfinite(force[:, 0]))
-        if len(frames):
-            # Every candidate column of every solved frame at once; the loop only selects and solves.
-            A = contact_columns(points[frames], com[frames], mu, torque_length)  # (F, 6, 4K)
-            use = np.repeat(near[frames], 4, axis=1)
-            b = np.concatenate([force[frames], torque[frames] / torque_length], axis=1)
-            for i, t in enumerate(frames):
-                At = A[i][:, use[i]]
-                lam, _ = nnls(At, b[i], maxiter=50 * At.shape[1])
-                w = At @ lam
-                explained_f[t], explained_t[t] = w[:3], w[3:] * torque_length
+        # (frame, point) pairs that may carry force, frame-major; every pair's 4 columns side by side.
+        frame_of, point_of = np.nonzero((points[..., 2] < support_height) & np.isfinite(force[:, :1]))
+        if len(frame_of):
+            cols = contact_columns(points[frame_of, point_of][:, None], com[frame_of], mu, torque_length)
+            cols = cols.transpose(1, 0, 2).reshape(6, -1)  # (6, 4 P): a frame's pairs are a column block
+            b = np.concatenate([force, torque / torque_length], axis=1)
+            frames, first = np.unique(frame_of, return_index=True)
+            lam = np.zeros(cols.shape[1])
+            for t, lo, hi in zip(frames, 4 * first, [*4 * first[1:], cols.shape[1]], strict=True):
+                lam[lo:hi], _ = nnls(cols[:, lo:hi], b[t], maxiter=50 * (hi - lo))
+            w = np.add.reduceat(cols * lam, 4 * first, axis=1).T  # (frames, 6) what contact explains
+            explained_f[frames], explained_t[frames] = w[:, :3], w[:, 3:] * torque_length
         return ResidualResult(
             force=np.linalg.norm(force - explained_f, axis=1),
             torque=np.linalg.norm(torque - explained_t, axis=1),
