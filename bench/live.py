@@ -2,17 +2,23 @@
 and onnxruntime against PyTorch per frame (docs/live.md).
 
 * ``tracker_ms``: ``act`` per frame alone, one thread: PyTorch ``jlm:small`` and its ONNX export run by
-  onnxruntime (``policies.onnx_tracker``), same frames; goal: onnxruntime no slower.
+  onnxruntime (``policies.onnx_tracker``), same frames; goal: onnxruntime no slower. ``pytorch_batch4``:
+  ``act_batch`` of four streams at once (what the server runs for four clients in step), per batch.
 * ``latency_90hz``: ``jlm-env serve`` in a subprocess pinned to one core (tracker work on its event loop,
   one intra-op thread), one client (this process, on the other core) streaming a clip at 90 Hz in real
   time; p50/p90/p99/max in ms; goal p50 <= 6 ms, p99 <= 15 ms. With the PyTorch tracker and the ONNX one.
-* ``four_clients_60hz``: four clients at 60 Hz each at once, the server on every core (a worker thread per
-  core); ``missed`` counts frames whose body did not come back within one frame period (16.7 ms) or at
-  all; goal: none.
+* ``four_clients_60hz``: four clients at 60 Hz each at once (started together, so in step), the server
+  on every core: PyTorch with one worker thread (each round of four frames one batched step, the event
+  loop reading and sending meanwhile), onnxruntime (no batched step) with a worker per core; ``missed``
+  counts frames whose body did not come back within one frame period (16.7 ms) or at all (``late`` +
+  ``dropped`` + ``lost``); goal: none. ``four_clients_60hz_staggered``: the same, the clients a quarter
+  period apart (out of step, as independent headsets are: a frame is batched only with those that
+  arrived while the server was busy).
 
 Each case also records the server's own work per frame from its ``/stats`` (parse, session, tracker,
-reply; wall and CPU ms of its thread) and the tracker's CPU ms: on a machine that others load, CPU time is
-what the server costs, and the wall-clock latency shows the contention on top (``load_average_1min``).
+reply; wall and CPU ms of its thread, a batch's time shared among its frames), the batch sizes, and the
+tracker's CPU ms: on a machine that others load, CPU time is what the server costs, and the wall-clock
+latency shows the contention on top (``load_average_1min``).
 
 Everything talks to 127.0.0.1; every stream is a bounded clip with timeouts. ``python -m bench live``;
 ``JLM_BENCH_LIVE_SECONDS`` sets the clip length (default 10 s).
@@ -79,16 +85,42 @@ def server_stats(url: str) -> dict:
     opener = urllib.request.build_opener(urllib.request.ProxyHandler({}))
     with opener.open(http, timeout=10) as r:
         doc = json.load(r)
-    return {k: doc[k] for k in ("work_wall_ms", "work_cpu_ms", "dropped") if k in doc}
+    keys = ("work_wall_ms", "work_cpu_ms", "batch_sizes", "batch_wall_ms", "dropped")
+    return {k: doc[k] for k in keys if k in doc}
 
 
-def run_streams(url: str, clip, rate: float, clients: int) -> list[dict]:
+def per_batch_ms(tracker, signals: np.ndarray, streams: int = 4) -> dict[str, float]:
+    """Wall and CPU ms of one ``act_batch`` of ``streams`` sessions (each its own place in the clip)."""
+    from jlm_env.live.server import session_tracker
+
+    sessions = [session_tracker(tracker) for _ in range(streams)]
+    offsets = [k * 7 for k in range(streams)]
+    for s, a in zip(sessions, offsets, strict=True):
+        s.prime(signals[a : a + tracker.window])
+    wall, cpu = [], []
+    for k in range(tracker.window, len(signals) - offsets[-1]):
+        obs = np.stack([signals[k + a] for a in offsets])
+        w0, c0 = time.perf_counter(), time.thread_time()
+        tracker.act_batch(sessions, obs)
+        wall.append((time.perf_counter() - w0) * 1e3)
+        cpu.append((time.thread_time() - c0) * 1e3)
+    return {
+        "streams": streams,
+        "wall_p50": round(statistics.median(wall), 3),
+        "cpu_p50": round(statistics.median(cpu), 3),
+    }
+
+
+def run_streams(url: str, clip, rate: float, clients: int, stagger: float = 0.0) -> list[dict]:
+    """``clients`` streams of ``clip`` at once, client k starting ``k * stagger`` periods after the first."""
     messages = replay_messages(clip, Replay("openxr", rate=rate, clock_offset=1000.0))
 
+    async def one(k: int):
+        await asyncio.sleep(k * stagger / rate)
+        return await stream(url, messages, "openxr", speed=1.0, timeout=20.0)
+
     async def all_streams():
-        return await asyncio.gather(
-            *(stream(url, messages, "openxr", speed=1.0, timeout=20.0) for _ in range(clients))
-        )
+        return await asyncio.gather(*(one(k) for k in range(clients)))
 
     return [summary(r, 1.0 / rate) for r in asyncio.run(all_streams())]
 
@@ -114,6 +146,7 @@ def main() -> None:
         results["tracker_ms"] = {
             "pytorch": per_frame_ms(make_tracker("jlm"), signals),
             "onnxruntime": per_frame_ms(OnnxTracker(onnx_path), signals),
+            "pytorch_batch4": per_batch_ms(make_tracker("jlm"), signals),
         }
         trackers = {
             "pytorch": ["--tracker", "jlm"],
@@ -127,13 +160,17 @@ def main() -> None:
                 results[f"latency_90hz_{name}"] = dict(
                     run_streams(url, clip, 90.0, 1)[0], server=server_stats(url)
                 )
-            # four clients at 60 Hz, the server on every core with a worker thread per core
+            # four clients at 60 Hz, the server on every core: PyTorch runs a round of the four frames as
+            # one batch in one worker thread (its event loop reading and sending meanwhile); onnxruntime,
+            # which has no batched step, runs frames side by side in a worker per core
             os.sched_setaffinity(0, set(cpus))
-            with serve_process(*args, "--workers", str(len(cpus)), timeout=600.0) as url:
-                run_streams(url, clip[:61], 60.0, 1)
-                results[f"four_clients_60hz_{name}"] = {
-                    "clients": run_streams(url, clip, 60.0, 4),
-                    "server": server_stats(url),
-                }
+            workers = "1" if name == "pytorch" else str(len(cpus))
+            for case, stagger in (("four_clients_60hz", 0.0), ("four_clients_60hz_staggered", 0.25)):
+                with serve_process(*args, "--workers", workers, timeout=600.0) as url:
+                    run_streams(url, clip[:61], 60.0, 1)
+                    results[f"{case}_{name}"] = {
+                        "clients": run_streams(url, clip, 60.0, 4, stagger),
+                        "server": server_stats(url),
+                    }
     results["load_average_1min"] = round(os.getloadavg()[0], 2)
     write_result("live", results)

@@ -13,6 +13,7 @@ Read top to bottom:
 6. streaming (:class:`JLMTracker`): parts 1-3 once per arriving frame, cached for the last ``window``
    frames; each output runs the rest of the encoder on the cached window and the head for the output frame
    only. ``predict`` does the same work batched, with the same numbers as ``act`` frame by frame (a test);
+   ``act_batch`` steps several streams sharing the model at once (a live server's sessions);
 7. the registration: configurations, loss, tracker and shipped weights, read by training and evaluation.
 
 Configurations (:data:`CONFIGS`, named in the registration): ``paper`` is the released network exactly
@@ -32,6 +33,7 @@ Output of ``forward`` (the contract of ``policies.registration``): ``pose`` (B, 
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -444,6 +446,41 @@ class JLMTracker(ModelTracker):
         with torch.inference_mode():
             self._cache.append(self._frame_tokens(obs[None])[0])
             return self._last_pose(torch.stack(tuple(self._cache))[None])[0].numpy()
+
+    def act_batch(
+        self,
+        streams: Sequence[JLMTracker],
+        observations: np.ndarray,
+        histories: Sequence[np.ndarray | None] | None = None,
+    ) -> np.ndarray:
+        """``s.prime(h)`` (when ``h`` is not None) then ``s.act(o)`` for each stream, its history and
+        observation, in one batched step: (B, 54) -> (B, 132). ``streams`` are trackers sharing this one's
+        model (a live server's sessions). The per-frame parts run once for all the frames (histories
+        included), the encoder once per window length (all streams past their first ``window`` frames
+        share one). Same numbers as ``prime`` and ``act`` up to float rounding (a test: 1e-6)."""
+        obs = [check_observation(o)[None] for o in observations]
+        histories = [None] * len(obs) if histories is None else list(histories)
+        if not len(streams) == len(obs) == len(histories) or len({id(s) for s in streams}) != len(streams):
+            raise ValueError("act_batch: one observation (and history) for each of distinct streams")
+        if any(s.model is not self.model or s.window != self.window for s in streams):
+            raise ValueError("act_batch: the streams must share this tracker's model and window")
+        frames = [
+            o if h is None else np.concatenate([check_signals(h)[-self.window :], o])
+            for h, o in zip(histories, obs, strict=True)
+        ]
+        out = np.empty((len(obs), POSE_DIM), dtype=np.float32)
+        with torch.inference_mode():
+            tokens = self._frame_tokens(torch.from_numpy(np.concatenate(frames)))
+            by_length: dict[int, list[int]] = {}
+            start = 0
+            for i, (s, f) in enumerate(zip(streams, frames, strict=True)):
+                s._cache.extend(tokens[start : start + len(f)])
+                start += len(f)
+                by_length.setdefault(len(s._cache), []).append(i)
+            for rows in by_length.values():
+                windows = torch.stack([torch.stack(tuple(streams[i]._cache)) for i in rows])
+                out[rows] = self._last_pose(windows).numpy()
+        return out
 
     def predict(self, signals: np.ndarray) -> np.ndarray:
         s = torch.from_numpy(check_signals(signals))

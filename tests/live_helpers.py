@@ -17,9 +17,13 @@ import urllib.request
 from collections.abc import Iterator
 from pathlib import Path
 
-from browser_helpers import HEADLESS_FLAGS, chromium
 from jlm_env.live.server import LiveServer, ServerConfig, ServerThread
 from jlm_env.trackers import Tracker
+
+try:
+    from browser_helpers import HEADLESS_FLAGS, chromium
+except ImportError:  # imported as tests.live_helpers (bench/live.py), tests/ not on sys.path
+    from tests.browser_helpers import HEADLESS_FLAGS, chromium
 
 
 @contextlib.contextmanager

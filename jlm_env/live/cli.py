@@ -46,6 +46,8 @@ def _cmd_serve(args: argparse.Namespace) -> int:
         body=args.body,
         stream=StreamSettings(rate=args.rate, max_gap=args.max_gap),
         workers=args.workers,
+        max_batch=args.max_batch,
+        batch_wait=args.batch_wait_ms / 1e3,
         max_pending=args.max_pending,
     )
     server = LiveServer(tracker, config)
@@ -118,7 +120,16 @@ def register(subparsers: Any) -> None:
     p.add_argument("--rate", type=float, default=60.0, help="the tracker's frame rate (Hz)")
     p.add_argument("--max-gap", type=float, default=0.25, help="longest gap (s) bridged before a restart")
     p.add_argument("--body", default="neutral", help="skeleton the body is placed on (neutral, male, female)")
-    p.add_argument("--workers", type=int, default=1, help="threads running tracker work")
+    p.add_argument("--workers", type=int, default=1, help="threads running tracker work (0: the event loop)")
+    p.add_argument(
+        "--max-batch",
+        type=int,
+        default=32,
+        help="sessions' frames in one batched tracker step (1: no batching)",
+    )
+    p.add_argument(
+        "--batch-wait-ms", type=float, default=1.0, help="how long a batch may wait for sessions due by then"
+    )
     p.add_argument(
         "--max-pending", type=int, default=2, help="frames waiting per client before the oldest is dropped"
     )

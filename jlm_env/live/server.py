@@ -6,17 +6,23 @@ state, freed when the connection ends, cleanly or not); ``/watch`` the live view
 every session, newest first, a bounded queue per viewer that drops old bodies rather than slowing a
 session); ``/`` the live view page itself (``viewer/``).
 
-Tracker work runs in a small thread pool (``workers``), off the event loop, so a session's frame never
-blocks another's I/O (``workers=0`` runs it on the loop: less overhead where there is one core); each
-connection's frames are worked on in order while the connection goes on being read: a client that sends
-faster than the server keeps up has its oldest waiting frames dropped (``max_pending``, each answered
-``dropped``), so replies stay fresh and memory bounded. Trackers share their model (read-only) and each
-session copies only the stream state (:func:`session_tracker`).
+One scheduler task does all tracker work. It takes the oldest waiting message of every connection that
+has one and works on them as one batch: each session takes its frame up to the tracker, the tracker runs
+one batched step for all the frames that need one (``act_batch``: for ``jlm``, one forward for all the
+sessions' windows), and each session finishes its reply. Clients in step (several sending at the same
+rate) share a batch: the scheduler waits up to ``batch_wait`` (1 ms) for sessions due to send by then, and
+never for a lone client. Batches run in a thread pool (``workers``), off the event loop, so a session's
+frame never blocks another's I/O (``workers=0`` runs them on the loop: less overhead where there is one
+core). Each connection is read all the time and is in at most one batch, so its frames are worked on in
+order: a client that sends faster than the server keeps up has its oldest waiting frames dropped
+(``max_pending``, each answered ``dropped``), so replies stay fresh and memory bounded. Trackers share
+their model (read-only) and each session copies only the stream state (:func:`session_tracker`).
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import copy
 import itertools
 import json
@@ -26,7 +32,7 @@ import time
 from collections import deque
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from http import HTTPStatus
 from pathlib import Path
 from typing import Any
@@ -51,7 +57,7 @@ from jlm_env.live.protocol import (
     parse_message,
     seq_of,
 )
-from jlm_env.live.session import Reply, Session, StreamSettings
+from jlm_env.live.session import Reply, Session, Step, StreamSettings
 from jlm_env.skeleton import JOINT_NAMES, PARENTS, Skeleton
 from jlm_env.trackers import Tracker
 
@@ -72,6 +78,8 @@ class ServerConfig:
     body: str = "neutral"  # the skeleton bodies are placed on (jlm_env.skeleton.Skeleton.smpl)
     stream: StreamSettings = StreamSettings()
     workers: int = 1  # threads running tracker work (0: on the event loop itself, for one core)
+    max_batch: int = 32  # sessions' frames worked on in one batched tracker step (1: one at a time)
+    batch_wait: float = 0.001  # s a batch may wait for the frames of sessions due by then
     max_size: int = 64 * 1024  # largest message (bytes); a larger one closes the connection (1009)
     max_queue: int = 16  # incoming messages buffered per connection by the websockets library
     max_pending: int = 2  # messages read and waiting for tracker work; more drop the oldest frame
@@ -79,6 +87,46 @@ class ServerConfig:
     ping_timeout: float = 10.0  # ... and dropped (its state freed) if it does not answer in time
     close_timeout: float = 2.0  # how long a closing connection waits for the client's goodbye
     watch_queue: int = 4  # bodies buffered per live-view connection (older ones are dropped)
+
+
+@dataclass(eq=False)
+class _Connection:
+    """A tracking connection, on the event loop: its session; the messages read and waiting (text, arrival
+    time) and the replies waiting to be sent (text, whether a body); whether one of its messages is being
+    worked on; and its rhythm (the last arrival, the smoothed interval between messages, s), by which
+    the scheduler knows whom to wait for."""
+
+    sid: int
+    ws: ServerConnection
+    session: Session
+    pending: deque[tuple[str | bytes, float]] = field(default_factory=deque)
+    outbox: deque[tuple[str, bool]] = field(default_factory=deque)
+    sendable: asyncio.Event = field(default_factory=asyncio.Event)
+    busy: bool = False
+    last_arrival: float | None = None
+    interval: float | None = None
+
+
+def act_batch(
+    prototype: Tracker,
+    trackers: list[Tracker],
+    observations: list[np.ndarray],
+    histories: list[np.ndarray | None] | None = None,
+) -> list[np.ndarray]:
+    """One frame for each of ``trackers`` (session streams of ``prototype``), after its history (frames
+    to ``prime`` it with first, or None): one batched step when the tracker has one
+    (``prototype.act_batch(trackers, (B, 54), histories) -> (B, 132)``, e.g. ``policies.jlm``), else
+    ``prime`` and ``act`` of each in turn. A lone frame always takes ``prime`` and ``act``."""
+    histories = [None] * len(trackers) if histories is None else histories
+    batched = getattr(prototype, "act_batch", None)
+    if batched is not None and len(trackers) > 1:
+        return list(batched(trackers, np.stack(observations), histories))
+    out = []
+    for t, o, h in zip(trackers, observations, histories, strict=True):
+        if h is not None:
+            t.prime(h)
+        out.append(t.act(o))
+    return out
 
 
 def session_tracker(prototype: Tracker) -> Tracker:
@@ -100,6 +148,15 @@ class LiveServer:
         self.sessions: dict[int, Session] = {}
         self.stats = {"sessions": 0, "frames": 0, "errors": 0, "dropped": 0}
         self._work_ms: deque[tuple[float, float]] = deque(maxlen=TIMED_FRAMES)  # (wall, cpu) per frame
+        self._batch_ms: deque[tuple[int, float, float]] = deque(maxlen=TIMED_FRAMES)  # (frames, wall, cpu)
+        self._conns: dict[int, _Connection] = {}
+        self._work: asyncio.Event | None = None  # set when the scheduler may have work
+        self._scheduler: asyncio.Task | None = None
+        self._in_flight = 0
+        self._batches: set[asyncio.Task] = set()  # batches running in the pool
+        # frames per batch: a tracker without a batched step takes them one by one (several workers then
+        # run several at once, where the tracker releases the GIL, as onnxruntime does)
+        self._max_batch = max(1, config.max_batch) if callable(getattr(tracker, "act_batch", None)) else 1
         self._watchers: set[asyncio.Queue] = set()
         self._ids = itertools.count(1)
         self._pool = ThreadPoolExecutor(config.workers, "jlm-live") if config.workers > 0 else None
@@ -110,6 +167,8 @@ class LiveServer:
 
     async def start(self) -> int:
         c = self.config
+        self._work = asyncio.Event()
+        self._scheduler = asyncio.create_task(self._schedule())
         self._server = await serve(
             self._handle,
             c.host,
@@ -129,6 +188,10 @@ class LiveServer:
         if self._server is not None:
             self._server.close()
             await self._server.wait_closed()
+        if self._scheduler is not None:
+            self._scheduler.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._scheduler
         if self._pool is not None:
             self._pool.shutdown(wait=True)
 
@@ -174,94 +237,230 @@ class LiveServer:
             return await self._watch(ws)
         sid = next(self._ids)
         conv = get_convention(self.config.convention)
-        tracker = await self._run(session_tracker, self.prototype)
-        self.sessions[sid] = Session(tracker, conv, self.offsets, self.config.stream)
+        session = Session(session_tracker(self.prototype), conv, self.offsets, self.config.stream)
+        conn = _Connection(sid, ws, session)
+        self.sessions[sid], self._conns[sid] = session, conn
         self.stats["sessions"] += 1
         LOG.info("session %d opened from %s", sid, ws.remote_address)
-        pending: deque[str | bytes] = deque()
-        wake = asyncio.Event()
-        reader = asyncio.create_task(self._read(sid, ws, pending, wake))
+        reader = asyncio.create_task(self._read(conn))
         try:
-            while pending or not reader.done():
-                if not pending:
-                    wake.clear()
-                    await wake.wait()
-                    continue
-                reply, is_body = await self._run(self._step, sid, pending.popleft())
-                await ws.send(reply)
-                if is_body and self._watchers:
-                    self._publish(sid)
+            while True:  # send the replies the scheduler leaves in the outbox, in order
+                held = len(conn.outbox) > self.config.max_pending  # a full outbox holds back its frames
+                while conn.outbox:
+                    text, is_body = conn.outbox.popleft()
+                    await ws.send(text)
+                    if is_body and self._watchers:
+                        self._publish(sid)
+                if held:
+                    self._wake()
+                if reader.done() and not conn.pending and not conn.busy:
+                    break
+                conn.sendable.clear()
+                await conn.sendable.wait()
         except ConnectionClosed:
             pass
         finally:
             reader.cancel()
+            self._conns.pop(sid, None)
             self.sessions.pop(sid, None)
             LOG.info("session %d closed", sid)
 
-    async def _read(self, sid: int, ws: ServerConnection, pending: deque, wake: asyncio.Event) -> None:
+    async def _read(self, conn: _Connection) -> None:
         """Keep reading a connection while its frames are worked on (so its keepalive is answered): at most
         ``max_pending`` messages wait; beyond that the oldest frame is dropped, with a reply saying so (the
         session bridges the gap like a lost packet)."""
         try:
-            async for text in ws:
-                pending.append(text)
-                if len(pending) > self.config.max_pending:
-                    dropped = next((m for m in pending if is_frame(m)), None)
+            async for text in conn.ws:
+                now = time.perf_counter()
+                if conn.last_arrival is not None:  # the stream's rhythm, for the scheduler's batching
+                    dt = now - conn.last_arrival
+                    conn.interval = (
+                        dt if conn.interval is None else conn.interval + 0.25 * (dt - conn.interval)
+                    )
+                conn.last_arrival = now
+                conn.pending.append((text, now))
+                if len(conn.pending) > self.config.max_pending:
+                    dropped = next((m for m in conn.pending if is_frame(m[0])), None)
                     if dropped is not None:
-                        pending.remove(dropped)
+                        conn.pending.remove(dropped)
                         self.stats["dropped"] += 1
-                        await ws.send(dropped_message(seq_of(dropped)))
-                wake.set()
+                        await conn.ws.send(dropped_message(seq_of(dropped[0])))
+                self._wake()
         except ConnectionClosed:
             pass
         finally:
-            wake.set()
+            conn.sendable.set()
+            self._wake()
 
-    async def _run(self, fn: Callable[..., Any], *args: Any) -> Any:
-        """``fn(*args)`` in the pool, or right here when there is none (``workers=0``)."""
-        if self._pool is None:
-            return fn(*args)
-        return await asyncio.get_running_loop().run_in_executor(self._pool, fn, *args)
+    def _wake(self) -> None:
+        if self._work is not None:
+            self._work.set()
 
-    def _step(self, sid: int, text: str | bytes) -> tuple[str, bool]:
-        """One message of session ``sid`` -> (the reply text, whether it is a body) (run in the pool)."""
-        session = self.sessions[sid]
-        wall, cpu = time.perf_counter(), time.thread_time()
+    # ------------------------------------------------------------------------------------ scheduling
+
+    def _ready(self) -> list[_Connection]:
+        """Connections with a message waiting and none being worked on (and not a full outbox: a client
+        that does not read its replies), the longest waiting first."""
+        ready = [
+            c
+            for c in self._conns.values()
+            if c.pending and not c.busy and len(c.outbox) <= self.config.max_pending
+        ]
+        return sorted(ready, key=lambda c: c.pending[0][1])[: self._max_batch]
+
+    def _expected(self, ready: list[_Connection], deadline: float, now: float) -> bool:
+        """Whether a streaming session not in ``ready`` is due to send its next frame by ``deadline``: its
+        last arrival plus its usual interval, not already overdue by more than half an interval (a client
+        that stopped is not waited for)."""
+        if len(ready) >= self._max_batch:
+            return False
+        for c in self._conns.values():
+            if c.pending or c.busy or c.interval is None or c.last_arrival is None:
+                continue
+            due = c.last_arrival + c.interval
+            if now - 0.5 * c.interval < due <= deadline:
+                return True
+        return False
+
+    async def _schedule(self) -> None:
+        """The server's one work loop: take the oldest waiting message of every connection that has one
+        and run them as one batch (:meth:`_work_batch`: one batched tracker step for all their frames).
+        Before a batch it waits up to ``batch_wait`` s (from the oldest message's arrival) for sessions
+        due to send a frame by then, so that clients in step share a batch; a lone client never waits.
+        At most ``workers`` batches are in flight (one, on the event loop, for ``workers=0``), and a
+        connection is in at most one, so each session's frames are worked on in order."""
+        assert self._work is not None
+        limit = max(1, self.config.workers)
+        while True:
+            ready = self._ready() if self._in_flight < limit else []
+            if not ready:
+                self._work.clear()
+                await self._work.wait()
+                continue
+            if self._max_batch > 1 and self.config.batch_wait > 0:
+                deadline = ready[0].pending[0][1] + self.config.batch_wait
+                while (now := time.perf_counter()) < deadline and self._expected(ready, deadline, now):
+                    self._work.clear()
+                    with contextlib.suppress(TimeoutError):
+                        await asyncio.wait_for(self._work.wait(), deadline - now)
+                    ready = self._ready()
+            items = [(c, c.pending.popleft()[0]) for c in ready]
+            for c, _ in items:
+                c.busy = True
+            if self._pool is None:
+                self._deliver(items, self._safe_batch(items))
+                await asyncio.sleep(0)  # let the replies go out and the sockets be read
+            else:
+                self._in_flight += 1
+                task = asyncio.create_task(self._run_batch(items))
+                self._batches.add(task)  # a reference, so that the task is not collected mid-flight
+                task.add_done_callback(self._batches.discard)
+
+    async def _run_batch(self, items: list[tuple[_Connection, str | bytes]]) -> None:
         try:
-            msg = parse_message(text)
-            if isinstance(msg, Frame):
-                self.stats["frames"] += 1
-                reply = self._body(session.handle(msg))
-                self._work_ms.append(((time.perf_counter() - wall) * 1e3, (time.thread_time() - cpu) * 1e3))
-                return reply, True
-            if isinstance(msg, Hello):
-                conv = get_convention(msg.convention or self.config.convention)
-                session.convention = conv
-                session.reset()
-                return json.dumps(self.welcome(sid, conv.name)), False
-            if isinstance(msg, Reset):
-                session.reset()
-                return json.dumps({"type": "reset", "reason": "client request"}), False
-            raise ProtocolError(f"unhandled message {msg!r}")
-        except ValueError as err:  # ProtocolError, or an unknown convention
-            self.stats["errors"] += 1
-            return error_message(str(err), seq_of(text)), False
-        except Exception as err:  # noqa: BLE001 - one session's failure must not stop the server
-            LOG.exception("session %d: internal error", sid)
-            self.stats["errors"] += 1
-            return error_message(f"internal error: {type(err).__name__}: {err}", seq_of(text)), False
+            replies = await asyncio.get_running_loop().run_in_executor(self._pool, self._safe_batch, items)
+        finally:
+            self._in_flight -= 1
+        self._deliver(items, replies)
+
+    def _safe_batch(self, items: list[tuple[_Connection, str | bytes]]) -> list[tuple[str, bool]]:
+        """:meth:`_work_batch`, and should it fail as a whole, an error reply to each message (the
+        scheduler and the sessions go on)."""
+        try:
+            return self._work_batch(items)
+        except Exception as err:  # noqa: BLE001 - the server goes on
+            return [(self._error(c.sid, text, err), False) for c, text in items]
+
+    def _deliver(self, items: list[tuple[_Connection, str | bytes]], replies: list[tuple[str, bool]]) -> None:
+        for (conn, _), reply in zip(items, replies, strict=True):
+            conn.busy = False
+            conn.outbox.append(reply)
+            conn.sendable.set()
+        self._wake()
+
+    def _work_batch(self, items: list[tuple[_Connection, str | bytes]]) -> list[tuple[str, bool]]:
+        """One message of each of several connections -> (the reply text, whether it is a body) each (run
+        in the pool, or on the loop for ``workers=0``). Each session takes its frame up to the tracker
+        (:meth:`Session.begin`), the frames that need a tracker step get one batched step
+        (:func:`act_batch`), and each session finishes its reply. One message's error is its own reply."""
+        wall, cpu = time.perf_counter(), time.thread_time()
+        replies: list[tuple[str, bool]] = [("", False)] * len(items)  # each one set below
+        steps: dict[int, Step] = {}
+        for i, (conn, text) in enumerate(items):
+            try:
+                msg = parse_message(text)
+                if isinstance(msg, Frame):
+                    self.stats["frames"] += 1
+                    steps[i] = conn.session.begin(msg)
+                else:
+                    replies[i] = (self._control(conn, msg), False)
+            except Exception as err:  # noqa: BLE001 - one message's failure is its own reply
+                replies[i] = (self._error(conn.sid, text, err), False)
+        todo = [i for i, step in steps.items() if step.observation is not None]
+        poses: dict[int, np.ndarray] = {}
+        if todo:
+            try:
+                trackers = [items[i][0].session.tracker for i in todo]
+                observations = [steps[i].observation for i in todo]
+                histories = [steps[i].history for i in todo]
+                out = act_batch(self.prototype, trackers, observations, histories)
+                poses = dict(zip(todo, out, strict=True))
+            except Exception as err:  # noqa: BLE001 - the server goes on
+                for i in todo:
+                    replies[i] = (self._error(items[i][0].sid, items[i][1], err), False)
+                    steps.pop(i)
+        for i, step in steps.items():
+            try:
+                replies[i] = (self._body(items[i][0].session.finish(step, poses.get(i))), True)
+            except Exception as err:  # noqa: BLE001
+                replies[i] = (self._error(items[i][0].sid, items[i][1], err), False)
+        if steps:
+            wall, cpu = (time.perf_counter() - wall) * 1e3, (time.thread_time() - cpu) * 1e3
+            n = len(steps)
+            self._batch_ms.append((n, wall, cpu))
+            self._work_ms.extend([(wall / n, cpu / n)] * n)
+        return replies
+
+    def _control(self, conn: _Connection, msg: Hello | Reset) -> str:
+        """The reply to a hello (a welcome; the stream restarts) or a reset."""
+        if isinstance(msg, Hello):
+            conv = get_convention(msg.convention or self.config.convention)
+            conn.session.convention = conv
+            conn.session.reset()
+            return json.dumps(self.welcome(conn.sid, conv.name))
+        if isinstance(msg, Reset):
+            conn.session.reset()
+            return json.dumps({"type": "reset", "reason": "client request"})
+        raise ProtocolError(f"unhandled message {msg!r}")
+
+    def _error(self, sid: int, text: str | bytes, err: Exception) -> str:
+        self.stats["errors"] += 1
+        if isinstance(err, ValueError):  # ProtocolError, an unknown convention, a bad observation
+            return error_message(str(err), seq_of(text))
+        LOG.error("session %d: internal error", sid, exc_info=err)
+        return error_message(f"internal error: {type(err).__name__}: {err}", seq_of(text))
 
     def stats_document(self) -> dict[str, Any]:
         """What ``/stats`` serves: counters, open sessions, and the work per frame (parse, session,
-        tracker, reply) over the newest frames, wall and CPU time of the thread that did it, in ms. CPU
-        time leaves out the time other processes held the core: on a busy machine it is the figure that
-        says what the server itself costs."""
+        tracker, reply) over the newest frames, wall and CPU time of the thread that did it, in ms (a
+        batch's time shared among its frames); then the batches: how many of each size, and the time of
+        one (what a frame in it waits); and the CPU time of the whole process so far (s, I/O and
+        scheduling included). CPU time leaves out the time other processes held the core: on a busy
+        machine it is the figure that says what the server itself costs."""
         doc: dict[str, Any] = dict(self.stats, open_sessions=len(self.sessions))
+        doc["process_cpu_s"] = round(time.process_time(), 3)  # all its threads: I/O and scheduling too
         if self._work_ms:
             times = np.array(self._work_ms)
             for k, name in enumerate(("wall", "cpu")):
                 p50, p99 = np.percentile(times[:, k], [50, 99])
                 doc[f"work_{name}_ms"] = {"p50": round(float(p50), 3), "p99": round(float(p99), 3)}
+        if self._batch_ms:
+            batches = np.array(self._batch_ms)
+            sizes, counts = np.unique(batches[:, 0].astype(int), return_counts=True)
+            doc["batch_sizes"] = {str(k): int(n) for k, n in zip(sizes, counts, strict=True)}
+            for k, name in ((1, "wall"), (2, "cpu")):
+                p50, p99 = np.percentile(batches[:, k], [50, 99])
+                doc[f"batch_{name}_ms"] = {"p50": round(float(p50), 3), "p99": round(float(p99), 3)}
         return doc
 
     def _body(self, reply: Reply) -> str:

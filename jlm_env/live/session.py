@@ -29,7 +29,7 @@ from jlm_env.pose import pose_to_rotations
 from jlm_env.rotations import Y_UP_TO_Z_UP
 from jlm_env.signals import encode_tracker_poses
 from jlm_env.skeleton import HEAD, forward_kinematics
-from jlm_env.trackers import Tracker
+from jlm_env.trackers import Tracker, check_observation, check_signals
 
 #: Two times closer than this (s) are the same instant (timestamps on the grid up to rounding).
 TIME_EPS = 1e-6
@@ -86,6 +86,21 @@ class Reply:
     joints: np.ndarray | None
     hands: tuple[str, str]
     event: str | None
+
+
+@dataclass(frozen=True)
+class Step:
+    """A frame half-handled (:meth:`Session.begin`): the tracker's ``observation`` (54,) of the newest grid
+    frame it gives, or None when it gives none (the stream's first frame, a stale one, or a client faster
+    than the tracker's rate between two grid points); ``history`` (k, 54): the grid frames before that
+    one, to ``prime`` the tracker with first (None: none)."""
+
+    frame: Frame
+    sample: _Sample
+    hands: tuple[str, str]
+    event: str | None
+    observation: np.ndarray | None = None
+    history: np.ndarray | None = None
 
 
 def heading_frame(head_rotation: np.ndarray) -> np.ndarray:
@@ -168,6 +183,19 @@ class Session:
 
     def handle(self, frame: Frame) -> Reply:
         """One client frame -> its reply (stream restarts and stale frames are said in ``event``)."""
+        step = self.begin(frame)
+        if step.history is not None:
+            self.tracker.prime(step.history)
+        pose = None if step.observation is None else self.tracker.act(step.observation)
+        return self.finish(step, pose)
+
+    def begin(self, frame: Frame) -> Step:
+        """The first half of :meth:`handle`, up to the tracker: the frame in ours and the grid frames it
+        gives, as the newest one's observation and the ones before it (a gap bridged, a client slower than
+        the tracker's rate). The caller pushes the history into the tracker (``prime``), runs the
+        observation through ``act`` (alone, or both batched with other sessions') and hands the pose to
+        :meth:`finish`. ``begin`` and ``finish`` come in pairs, one frame at a time; ``begin`` leaves the
+        tracker alone."""
         sample, hands = self._sample(frame)
         event = None
         if self._last is not None:
@@ -178,25 +206,30 @@ class Session:
                 self.reset()
                 sample, hands = self._sample(frame)  # hands held from the old stream are forgotten
             elif dt <= TIME_EPS:
-                return self._reply(
-                    frame, sample, hands, f"stale: time {frame.time} is not after the last frame"
-                )
+                return Step(frame, sample, hands, f"stale: time {frame.time} is not after the last frame")
         if self._last is None:
             self._last = self._grid = sample
             self._start, self._grid_index = sample.time, 0
-            return self._reply(frame, sample, hands, event or "start")
+            return Step(frame, sample, hands, event or "start")
         grid = self._grid_samples(sample)
         self._last = sample
-        if grid:
-            seq = [self._grid] + grid
-            signals = encode_tracker_poses(
-                np.stack([g.rotations for g in seq]), np.stack([g.positions for g in seq])
-            )
-            if len(signals) > 1:
-                self.tracker.prime(signals[:-1])
-            self._local = pose_to_rotations(np.asarray(self.tracker.act(signals[-1]), dtype=np.float64))
-            self._grid, self._grid_index = grid[-1], self._grid_index + len(grid)
-        return self._reply(frame, sample, hands, event)
+        if not grid:
+            return Step(frame, sample, hands, event)
+        seq = [self._grid] + grid
+        signals = encode_tracker_poses(
+            np.stack([g.rotations for g in seq]), np.stack([g.positions for g in seq])
+        )
+        observation = check_observation(signals[-1])
+        history = check_signals(signals[:-1]) if len(signals) > 1 else None
+        self._grid, self._grid_index = grid[-1], self._grid_index + len(grid)
+        return Step(frame, sample, hands, event, observation, history)
+
+    def finish(self, step: Step, pose: np.ndarray | None) -> Reply:
+        """The reply to :meth:`begin`'s frame, given the tracker's pose (132,) of its observation (None when
+        it had none: the last pose is sent again)."""
+        if pose is not None:
+            self._local = pose_to_rotations(np.asarray(pose, dtype=np.float64))
+        return self._reply(step.frame, step.sample, step.hands, step.event)
 
     # ---------------------------------------------------------------------------------------- output
 
