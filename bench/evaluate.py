@@ -29,9 +29,16 @@ def measure(
     weights: dict[str, str] | None = None,
     bf16: bool = False,
     workers: int = 1,
+    threads: int = 0,
 ) -> dict[str, object]:
     """One fresh evaluation run (no videos) in ``mode`` with ``workers`` worker processes (1: serial);
-    per-tracker inference/physics seconds (summed over clips: with workers, more than the wall time)."""
+    per-tracker inference/physics seconds (summed over clips: with workers, more than the wall time).
+    ``threads``: torch's intra-op threads of a serial run (0: torch's default; a worker always uses 1)."""
+    import torch
+
+    default_threads = torch.get_num_threads()
+    if threads:
+        torch.set_num_threads(threads)
     with tempfile.TemporaryDirectory(prefix=f"bench-evaluate-{mode}-") as tmp:
         t0 = time.perf_counter()
         out = run_evaluation(
@@ -49,6 +56,7 @@ def measure(
             )
         )
         wall = time.perf_counter() - t0
+    torch.set_num_threads(default_threads)
     frames = int(out.doc["frames"])
     per_tracker = {}
     for name, t in out.doc["timings_s"].items():
@@ -64,6 +72,7 @@ def measure(
         }
     return {
         "workers": workers,
+        "torch_threads": threads or default_threads if workers == 1 else 1,
         "wall_s": round(wall, 1),
         "frames": frames,
         "clips": max(out.doc["num_clips"].values()),
@@ -88,6 +97,15 @@ def main(
                 "batched", max_frames, trackers, weights, workers=workers
             )
             results[f"speed_up_{workers}_workers"] = round(one["wall_s"] / many["wall_s"], 2)  # type: ignore[operator]
+            # Against one worker as the workers run (one thread): what adding workers buys. The serial run
+            # above already spreads the learned trackers' matrix products over the machine's threads.
+            results["batched_1_worker_1_thread"] = single = measure(
+                "batched", max_frames, trackers, weights, threads=1
+            )
+            results[f"speed_up_{workers}_workers_vs_1_worker_1_thread"] = round(
+                single["wall_s"] / many["wall_s"],
+                2,  # type: ignore[operator]
+            )
             # Equal but for the learned trackers' last bits: a worker runs torch on one thread
             # (docs/parallel.md).
             results["workers_agree_MPJPE"] = all(
