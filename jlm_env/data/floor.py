@@ -309,6 +309,13 @@ def box_bottoms(
     return positions[:, 2] + rotations[:, 2] @ pos - np.abs(axes[:, 2]) @ half
 
 
+def flat_toe_depth(offsets: np.ndarray, toe: int = TOES[0]) -> float:
+    """How far (m) the humanoid's toe box of joint ``toe`` reaches below that joint when it lies flat (the
+    box's centre offset along the body's up axis y, less its half height): 1.45 cm on the SMPL tables."""
+    _, pos, half = foot_box(offsets, toe)
+    return float(half[1] - pos[1])
+
+
 def sole_heights(clip: MotionClip) -> np.ndarray:
     """(T, 2) per frame, the lowest point of each foot's soles (left, right): its heel box, and its toe box
     laid flat (the toe joint's height less the box's depth below it)."""
@@ -316,8 +323,7 @@ def sole_heights(clip: MotionClip) -> np.ndarray:
     out = []
     for ankle, toe in FEET:
         heel = box_bottoms(glob[:, ankle], pos[:, ankle], foot_box(clip.offsets, ankle))
-        _, toe_pos, toe_half = foot_box(clip.offsets, toe)
-        out.append(np.minimum(heel, pos[:, toe, 2] + toe_pos[1] - toe_half[1]))
+        out.append(np.minimum(heel, pos[:, toe, 2] - flat_toe_depth(clip.offsets, toe)))
     return np.stack(out, axis=1)
 
 
@@ -355,8 +361,7 @@ def sole_floor(clip: MotionClip) -> float:
         found = [pooled]
     if found:
         return min(found)
-    _, toe_pos, toe_half = foot_box(clip.offsets, TOES[0])
-    return floor_median(clip.joint_positions, clip.fps) + toe_pos[1] - toe_half[1]
+    return floor_median(clip.joint_positions, clip.fps) - flat_toe_depth(clip.offsets)
 
 
 def _lying_flat(foot: np.ndarray) -> np.ndarray:
@@ -415,8 +420,7 @@ def toe_joint_floor(clip: MotionClip, floor: float) -> float:
     defined at the toe joints."""
     if clip.metadata.get("floor") != "plane":
         return float(floor)
-    _, toe_pos, toe_half = foot_box(clip.offsets, TOES[0])
-    return float(floor) + float(toe_half[1] - toe_pos[1])
+    return float(floor) + flat_toe_depth(clip.offsets)
 
 
 def put_on_floor(clip: MotionClip, mode: str = "plane", recipe: str = "ours") -> MotionClip:
