@@ -44,25 +44,27 @@ def bf16_weight_twin(model: nn.Module, part: str) -> nn.Module:
 
     Run ``part`` under a bf16 autocast: the numbers are the same, bit for bit, as ``model``'s under that
     autocast (autocast rounds each fp32 weight to bf16 the same way), but the weights are rounded once
-    instead of on every call, which cost a fifth of a jlm:paper frame on an AMX CPU (docs/speed.md)."""
-    target = model.get_submodule(part)
-    cast: set[int] = set()
-    for m in target.modules():
-        if isinstance(m, nn.Linear):
-            cast.update(id(t) for t in (m.weight, m.bias) if t is not None)
-        elif isinstance(m, nn.MultiheadAttention) and m.in_proj_weight is not None:
-            cast.update(id(t) for t in (m.in_proj_weight, m.in_proj_bias) if t is not None)
+    instead of on every call (a fifth of a jlm:paper bf16 frame in a profile on a loaded AMX CPU, a few per
+    cent on an idle one: docs/speed.md)."""
     tensors = [*model.parameters(), *model.buffers()]
+    cast = {id(getattr(m, name)) for m, name in _matrix_weights(model.get_submodule(part))}
     twin = copy.deepcopy(model, memo={id(t): t for t in tensors if id(t) not in cast})
-    for m in twin.get_submodule(part).modules():
-        names = ("weight", "bias") if isinstance(m, nn.Linear) else ()
-        if isinstance(m, nn.MultiheadAttention):
-            names = ("in_proj_weight", "in_proj_bias")
-        for name in names:
-            t = getattr(m, name, None)
-            if t is not None:
-                t.data = t.data.to(torch.bfloat16)
+    for m, name in _matrix_weights(twin.get_submodule(part)):
+        getattr(m, name).data = getattr(m, name).data.to(torch.bfloat16)
     return twin
+
+
+def _matrix_weights(module: nn.Module) -> Iterator[tuple[nn.Module, str]]:
+    """(submodule, attribute) of each matrix-product tensor in ``module``: every ``nn.Linear``'s weight and
+    bias, ``nn.MultiheadAttention``'s input projection (its output projection is an ``nn.Linear``)."""
+    for m in module.modules():
+        if isinstance(m, nn.Linear):
+            names: tuple[str, ...] = ("weight", "bias")
+        elif isinstance(m, nn.MultiheadAttention):
+            names = ("in_proj_weight", "in_proj_bias")
+        else:
+            continue
+        yield from ((m, name) for name in names if getattr(m, name, None) is not None)
 
 
 class ModelTracker(Tracker):
