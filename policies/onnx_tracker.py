@@ -31,10 +31,11 @@ class OnnxTracker(Tracker):
         self.window = int(meta["window"])
         self.state_shape = tuple(json.loads(meta["state_shape"]))
         self.name = f"onnx:{meta.get('tracker', Path(weights).stem)}"
-        frame = Path(weights).with_name(meta.get("frame_graph", ""))
+        # the frame graph beside the step graph, when the metadata names one and it is there
+        frame = Path(weights).with_name(meta["frame_graph"]) if meta.get("frame_graph") else None
         self.frame_session = (
             ort.InferenceSession(str(frame), options, providers=["CPUExecutionProvider"])
-            if meta.get("frame_graph") and frame.is_file()
+            if frame is not None and frame.is_file()
             else None
         )
         self._fingerprint = f"onnx:{meta.get('fingerprint', self.name)}"

@@ -71,6 +71,25 @@ def test_the_graph_names_its_state(jlm_export):
     assert meta["tracker"] == "jlm:small" and meta["window"] == "21"
 
 
+def test_a_graph_without_its_frame_graph_still_streams(jlm_export, clip, tmp_path):
+    """A step graph whose metadata names no frame graph (one written by another exporter) loads, and
+    ``prime`` falls back to full steps: the same stream as with the frame graph."""
+    out, _ = jlm_export
+    if not out.exists():
+        pytest.skip("the export test did not run")
+    model = onnx.load(str(out))
+    keep = [p for p in model.metadata_props if p.key != "frame_graph"]
+    del model.metadata_props[:]
+    model.metadata_props.extend(keep)
+    onnx.save(model, str(tmp_path / "alone.onnx"))
+    alone, full = OnnxTracker(tmp_path / "alone.onnx"), OnnxTracker(out)
+    assert alone.frame_session is None and full.frame_session is not None
+    signals = clip_signals(clip)
+    for tracker in (alone, full):
+        tracker.prime(signals[:25])
+    assert np.abs(alone.act(signals[25]) - full.act(signals[25])).max() < 1e-5
+
+
 @pytest.mark.slow
 def test_avatarposer_exports_too(tmp_path, clip):
     torch_tracker = make_tracker("avatarposer")
