@@ -59,7 +59,9 @@ def env_rate(clips: list, wrapped: bool, **kwargs: Any) -> dict[str, Any]:
     (``per_step``: the O(1) work), the mean cost of the last step (``episode_end_ms``: the episode's
     metrics), the second pass's overall rate, and the first pass's episode records. ``overall_cpu``:
     the first pass's steps per second of this process's CPU time, which other processes on the machine
-    disturb less than the wall clock (on an idle machine the two agree: the process has one core)."""
+    disturb less than the wall clock (on an idle machine the two agree: the process has one core).
+    ``gt_first_play_ms`` / ``gt_first_play_cpu_ms``: what the first pass costs more than the second per
+    clip (wall clock / CPU time), i.e. working out the ground truth's figures once per clip."""
     import gymnasium as gym
 
     import jlm_env  # noqa: F401
@@ -70,6 +72,7 @@ def env_rate(clips: list, wrapped: bool, **kwargs: Any) -> dict[str, Any]:
     target = env if wrapped else env.unwrapped
     action = constant_action()
     out: dict[str, Any] = {}
+    totals: dict[int, tuple[float, float]] = {}
     for rep in (1, 2):
         records, steps, t_steps, t_end, cpu = [], 0, 0.0, 0.0, 0.0
         for clip in tqdm(clips, desc=f"env {kwargs} pass {rep}", leave=False):
@@ -86,6 +89,7 @@ def env_rate(clips: list, wrapped: bool, **kwargs: Any) -> dict[str, Any]:
             steps += n
             assert truncated and not terminated
             records.append(info["record"])
+        totals[rep] = (t_steps + t_end, cpu)
         if rep == 1:
             out.update(
                 overall=round(steps / (t_steps + t_end), 1),
@@ -97,6 +101,8 @@ def env_rate(clips: list, wrapped: bool, **kwargs: Any) -> dict[str, Any]:
             )
         else:
             out["overall_gt_cached"] = round(steps / (t_steps + t_end), 1)
+    out["gt_first_play_ms"] = round((totals[1][0] - totals[2][0]) / len(clips) * 1e3, 2)
+    out["gt_first_play_cpu_ms"] = round((totals[1][1] - totals[2][1]) / len(clips) * 1e3, 2)
     env.close()
     return out
 

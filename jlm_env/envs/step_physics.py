@@ -21,6 +21,7 @@ from jlm_env.skeleton import NUM_JOINTS
 
 #: FOOT_GEOMS columns (L_Ankle, L_Foot, R_Ankle, R_Foot) in the env's contact order, joints (7, 8, 10, 11).
 CONTACT_ORDER = [0, 2, 1, 3]
+_CONTACT_ORDER = np.array(CONTACT_ORDER)  # an index array: a list is converted again on every step
 
 
 @dataclass
@@ -133,7 +134,7 @@ class StepPhysics:
         self._foot[k] = feet
         self._foot_xy[k] = xpos[r.foot_cols, :2]
         self._n = k + 1
-        return feet[CONTACT_ORDER] < CONTACT_HEIGHT, max(0.0, -lowest)
+        return feet[_CONTACT_ORDER] < CONTACT_HEIGHT, max(0.0, -lowest)
 
     def _fill_quats(self, local: np.ndarray) -> None:
         """The joint quaternions of ``Replayer.qpos_from_pose`` for one frame, written into ``data.qpos``
@@ -148,8 +149,10 @@ class StepPhysics:
         n = self._n
         force = None
         if residual:
-            points = self.replayer.support_points(self._xpos[:n], self._xmat[:n])
-            force = self.replayer.residual_solver.solve(self._qpos[:n], points, fps).force
+            r = self.replayer
+            solver = r.residual_solver
+            near = r.support_points_near(self._xpos[:n], self._xmat[:n])
+            force = solver.fit(solver.root_wrench(self._qpos[:n], fps), *near).force
         foot = self._foot[:n]
         return EpisodeReplay(
             fps=float(fps),

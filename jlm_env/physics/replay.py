@@ -18,7 +18,7 @@ import mujoco
 import numpy as np
 
 from jlm_env.paths import asset_path
-from jlm_env.physics.residual import ResidualSolver
+from jlm_env.physics.residual import SUPPORT_HEIGHT, NewtonEulerRows, ResidualSolver
 from jlm_env.rotations import matrix_to_quat, quat_to_matrix, rotation_between
 from jlm_env.skeleton import JOINT_NAMES, NUM_JOINTS, PARENTS
 
@@ -27,8 +27,9 @@ MODEL_FILE = "smpl_humanoid.xml"
 FOOT_GEOMS: tuple[str, ...] = ("L_Ankle", "L_Foot", "R_Ankle", "R_Foot")
 #: Which foot (0 left, 1 right) each of ``FOOT_GEOMS`` belongs to.
 FOOT_OF_GEOM: tuple[int, ...] = (0, 0, 1, 1)
-#: Candidate support points (geom bottom points) closer than this to the floor may carry contact force.
-SUPPORT_HEIGHT = 0.02
+#: m: a geom's analytic bottom and its lowest support point agree to rounding (~1e-16 m); geoms whose
+#: bottom is within this of a height are the ones whose points are worked out (:meth:`support_points_near`).
+_BOTTOM_MARGIN = 1e-9
 _BOX_CORNERS = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=float)
 
 
@@ -73,6 +74,23 @@ def shepperd_quats(R: np.ndarray) -> np.ndarray:
     q = np.take_along_axis(cand, best[..., None, None], axis=-2)[..., 0, :]
     q /= np.linalg.norm(q, axis=-1, keepdims=True)
     return np.where(q[..., :1] < 0, -q, q)
+
+
+def _corner_points(xpos: np.ndarray, R: np.ndarray, corners: np.ndarray) -> np.ndarray:
+    """(..., 8, 3) world corners of boxes at (..., 3) with rotations (..., 3, 3), corners (..., 3, 8)."""
+    return xpos[..., None, :] + np.swapaxes(np.matmul(R, corners), -1, -2)
+
+
+def _cap_points(xpos: np.ndarray, R: np.ndarray, size: np.ndarray) -> np.ndarray:
+    """(..., 2, 3) bottoms of the end caps of capsules at (..., 3), rotations (..., 3, 3), sizes (..., 3)."""
+    axis = R[..., 2] * size[..., 1, None]
+    down = size[..., 0, None, None] * np.array([0.0, 0.0, 1.0])
+    return np.stack([xpos + axis, xpos - axis], axis=-2) - down
+
+
+def _sphere_points(xpos: np.ndarray, size: np.ndarray) -> np.ndarray:
+    """(..., 1, 3) bottoms of spheres at (..., 3) with sizes (..., 3)."""
+    return (xpos - size[..., 0, None] * np.array([0.0, 0.0, 1.0]))[..., None, :]
 
 
 def default_model_path() -> Path:
@@ -305,17 +323,55 @@ class Replayer:
         size = self.model.geom_size[self.geom_ids]
         lead = xpos.shape[:-2]
         R = xmat.reshape(lead + (-1, 3, 3))
-        down = np.array([0.0, 0.0, 1.0])
         b, c, s = self._boxes, self._caps, self._spheres
-        local = (_BOX_CORNERS[None] * size[b, None, :]).transpose(0, 2, 1)  # (boxes, 3, 8)
-        corners = xpos[..., b, None, :] + np.swapaxes(np.matmul(R[..., b, :, :], local), -1, -2)
-        axis = R[..., c, :, :][..., 2] * size[c, 1, None]
-        caps = (
-            np.stack([xpos[..., c, :] + axis, xpos[..., c, :] - axis], axis=-2)
-            - size[c, 0, None, None] * down
+        parts = (
+            _corner_points(xpos[..., b, :], R[..., b, :, :], self._corner_offsets(size)),
+            _cap_points(xpos[..., c, :], R[..., c, :, :], size[c]),
+            _sphere_points(xpos[..., s, :], size[s]),
         )
-        sph = (xpos[..., s, :] - size[s, 0, None] * down)[..., None, :]
-        return np.concatenate([a.reshape(lead + (-1, 3)) for a in (corners, caps, sph)], axis=-2)
+        return np.concatenate([a.reshape(lead + (-1, 3)) for a in parts], axis=-2)
+
+    def support_points_near(
+        self,
+        xpos: np.ndarray,
+        xmat: np.ndarray,
+        height: float = SUPPORT_HEIGHT,
+        bottom: np.ndarray | None = None,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The support points below ``height`` of frames (T, G, 3) / (T, G, 9) as (frame index (P,), point
+        (P, 3)), frame-major and in :meth:`support_points`' order within a frame: the numbers of
+        ``support_points(xpos, xmat)`` masked by ``z < height``, worked out only for the geoms whose
+        analytic bottom (``bottom`` (T, G) when known, else :meth:`geom_bottoms`) comes that low (a few
+        per frame, not every corner and cap of the body)."""
+        if bottom is None:
+            bottom = self.geom_bottoms(xpos, xmat)
+        near = bottom < height + _BOTTOM_MARGIN
+        size = self.model.geom_size[self.geom_ids]
+        corners = self._corner_offsets(size)
+        frames, columns, points = [], [], []
+        first = 0  # the geom kind's first column in support_points
+        for kind, per in ((self._boxes, 8), (self._caps, 2), (self._spheres, 1)):
+            f, k = np.nonzero(near[:, kind])
+            g = kind[k]
+            if per == 8:
+                pts = _corner_points(xpos[f, g], xmat[f, g].reshape(-1, 3, 3), corners[k])
+            elif per == 2:
+                pts = _cap_points(xpos[f, g], xmat[f, g].reshape(-1, 3, 3), size[g])
+            else:
+                pts = _sphere_points(xpos[f, g], size[g])
+            frames.append(np.repeat(f, per))
+            columns.append((first + per * k[:, None] + np.arange(per)).reshape(-1))
+            points.append(pts.reshape(-1, 3))
+            first += per * len(kind)
+        frame_of, column, pts = (np.concatenate(a) for a in (frames, columns, points))
+        below = pts[:, 2] < height
+        frame_of, column, pts = frame_of[below], column[below], pts[below]
+        order = np.argsort(frame_of * first + column, kind="stable")
+        return frame_of[order], pts[order]
+
+    def _corner_offsets(self, size: np.ndarray) -> np.ndarray:
+        """(boxes, 3, 8) each box's corners in its own frame, one per column."""
+        return (_BOX_CORNERS[None] * size[self._boxes, None, :]).transpose(0, 2, 1)
 
     def frame(
         self, root_translation: np.ndarray, local_rotations: np.ndarray, floor_height: float = 0.0
@@ -405,26 +461,33 @@ class Replayer:
         T = len(qpos)
         m, d = self.model, self.data
         # The per-frame loop only copies MuJoCo's buffers (whole arrays: cheaper than fancy indexing);
-        # selection, filtering and all arithmetic happen in numpy over all frames afterwards.
+        # selection, filtering and all arithmetic happen in numpy over all frames afterwards. With the
+        # residual, frames 1..T-2 also take their Newton-Euler rows here, on the kinematics just done.
+        solver = self.residual_solver if residual else None
+        rows = None
+        if solver is not None and solver.rne_only and T >= 3:
+            rows = NewtonEulerRows(solver, d, *solver.differences(qpos, fps))
         xpos_all = np.empty((T, m.ngeom, 3))
         xmat_all = np.empty((T, m.ngeom, 9))
         counts = np.zeros(T, dtype=int)
         geoms, dists, poss = [], [], []
+        d_qpos, d_xpos, d_xmat = d.qpos, d.geom_xpos, d.geom_xmat
         for t in range(T):
-            d.qpos[:] = qpos[t]
+            d_qpos[:] = qpos[t]
             mujoco.mj_kinematics(m, d)
-            xpos_all[t] = d.geom_xpos
-            xmat_all[t] = d.geom_xmat
-            if not contacts:
-                continue
-            mujoco.mj_collision(m, d)
-            n = d.ncon
-            if n:
-                con = d.contact
-                counts[t] = n
-                geoms.append(con.geom.copy())
-                dists.append(con.dist.copy())
-                poss.append(con.pos.copy())
+            xpos_all[t] = d_xpos
+            xmat_all[t] = d_xmat
+            if contacts:
+                mujoco.mj_collision(m, d)
+                n = d.ncon
+                if n:
+                    con = d.contact
+                    counts[t] = n
+                    geoms.append(con.geom.copy())
+                    dists.append(con.dist.copy())
+                    poss.append(con.pos.copy())
+            if rows is not None and 0 < t < T - 1:
+                rows.take(t - 1)
         xpos, xmat = xpos_all[:, self.geom_ids], xmat_all[:, self.geom_ids]
         frame, geom, dist, pos = self._floor_contacts(counts, geoms, dists, poss)
         bottom = self._bottoms(xpos, xmat)
@@ -446,8 +509,9 @@ class Replayer:
             contact_pos=pos,
             qpos=qpos,
         )
-        if residual:
-            res = self.residual_solver.solve(qpos, self.support_points(xpos, xmat), fps)
+        if solver is not None:
+            wrench = rows.wrench() if rows is not None else solver.root_wrench(qpos, fps)
+            res = solver.fit(wrench, *self.support_points_near(xpos, xmat, bottom=bottom))
             result.residual_force, result.residual_torque, result.root_force = (
                 res.force,
                 res.torque,

@@ -17,12 +17,16 @@ centre of mass; every other step is numpy over all frames. Where nothing passive
 body as a whole (:func:`root_rows_are_rne`, true for the SMPL humanoid), the free joint's rows of
 ``mj_inverse`` are those of the recursive Newton-Euler pass alone, and the loop runs just the stages that
 pass needs (``mj_kinematics``, ``mj_comPos``, ``mj_comVel``, ``mj_rne``: about half of ``mj_inverse``'s
-time, which also builds and factorises the mass matrix). The contact fit keeps one ``nnls`` per frame with
-support points near the floor, built from those points' columns only.
+time, which also builds and factorises the mass matrix); a loop that runs ``mj_kinematics`` itself (the
+replay's) takes the other three stages per frame with :class:`NewtonEulerRows` instead of a second pass.
+The contact fit (:meth:`ResidualSolver.fit`) keeps one Lawson-Hanson solve per frame over the columns of
+the points near the floor, through scipy's compiled routine (:func:`nnls_solution`: nnls's numbers without
+its per-call checks). It stays per frame: a numpy Lawson-Hanson batched over the frames measured no faster.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import mujoco
@@ -66,6 +70,11 @@ def quat_velocity(q1: np.ndarray, q2: np.ndarray) -> np.ndarray:
     """(..., 3) rotation vector v (local frame) with q2 = q1 * exp(v), shortest way (as ``mju_quat2Vel``)."""
     q1 = q1 / np.linalg.norm(q1, axis=-1, keepdims=True)
     q2 = q2 / np.linalg.norm(q2, axis=-1, keepdims=True)
+    return _unit_quat_velocity(q1, q2)
+
+
+def _unit_quat_velocity(q1: np.ndarray, q2: np.ndarray) -> np.ndarray:
+    """:func:`quat_velocity` of quaternions already divided by their norms."""
     conj = q1 * np.array([1.0, -1.0, -1.0, -1.0])
     dq = _quat_mul(conj, q2)
     dq = np.where(dq[..., :1] < 0, -dq, dq)
@@ -73,6 +82,39 @@ def quat_velocity(q1: np.ndarray, q2: np.ndarray) -> np.ndarray:
     angle = 2.0 * np.arctan2(s, dq[..., 0])
     scale = np.where(s > 1e-12, angle / np.maximum(s, 1e-300), 2.0)  # small angles: v = 2 * vector part
     return dq[..., 1:] * scale[..., None]
+
+
+def _compiled_nnls() -> Callable | None:
+    """The compiled Lawson-Hanson routine behind ``scipy.optimize.nnls`` (scipy >= 1.15:
+    ``x, rnorm, info = routine(A, b, maxiter)``, reading A through its strides) if this scipy has it and it
+    answers a small problem exactly as ``nnls`` does, else None (then ``nnls`` itself is called)."""
+    try:
+        from scipy.optimize._slsqplib import nnls as routine
+    except ImportError:
+        return None
+    A = np.array([[1.0, 0.0, 2.0], [1.0, 0.0, -1.0], [0.0, 1.0, 0.5]])[:, ::-1]
+    b = np.array([2.0, 1.0, -1.0])
+    try:
+        x, rnorm, info = routine(A, b, 9)
+    except Exception:  # another calling convention
+        return None
+    ref, ref_rnorm = nnls(A, b, maxiter=9)
+    return routine if np.array_equal(x, ref) and rnorm == ref_rnorm and info == 1 else None
+
+
+#: ``scipy.optimize.nnls``'s compiled routine, which :func:`nnls_solution` calls directly (None: nnls).
+NNLS_ROUTINE = _compiled_nnls()
+
+
+def nnls_solution(A: np.ndarray, b: np.ndarray, maxiter: int) -> np.ndarray:
+    """``scipy.optimize.nnls(A, b, maxiter=maxiter)[0]`` bit for bit, skipping its argument checks and
+    copies when :data:`NNLS_ROUTINE` is there: A (m, n) and b (m,) must be finite float64 (any strides)."""
+    if NNLS_ROUTINE is None:
+        return nnls(A, b, maxiter=maxiter)[0]
+    x, _, info = NNLS_ROUTINE(A, b, maxiter)
+    if info == 3:
+        raise RuntimeError("nnls: maximum number of iterations reached")
+    return x
 
 
 def pyramid_edges(mu: float = FRICTION) -> np.ndarray:
@@ -108,7 +150,7 @@ def explain_wrench(
     if len(points) == 0:
         return np.zeros(3), np.zeros(3)
     A = contact_columns(points, com, mu, torque_length)
-    lam, _ = nnls(A, np.concatenate([force, torque / torque_length]), maxiter=50 * A.shape[1])
+    lam = nnls_solution(A, np.concatenate([force, torque / torque_length]), 50 * A.shape[1])
     w = A @ lam
     return w[:3], w[3:] * torque_length
 
@@ -132,12 +174,51 @@ def root_rows_are_rne(model: mujoco.MjModel) -> bool:
     )
 
 
-def _newton_euler(m: mujoco.MjModel, d: mujoco.MjData) -> None:
-    """``qfrc_inverse`` = M(qpos) qacc + bias forces (armature excluded): the stages ``mj_rne`` needs."""
-    mujoco.mj_kinematics(m, d)
-    mujoco.mj_comPos(m, d)
-    mujoco.mj_comVel(m, d)
-    mujoco.mj_rne(m, d, 1, d.qfrc_inverse)
+class NewtonEulerRows:
+    """The free joint's rows of ``mj_inverse`` (contacts off) for frames 1..T-2, taken inside a loop over the
+    frames that has just run ``mj_kinematics`` on each frame's qpos: :meth:`take` runs the rest of the
+    Newton-Euler pass (``mj_comPos``, ``mj_comVel``, ``mj_rne``) and copies out what :meth:`wrench` needs.
+    Only for models whose root rows are those of that pass alone (:func:`root_rows_are_rne`)."""
+
+    def __init__(
+        self, solver: ResidualSolver, data: mujoco.MjData, qvel: np.ndarray, qacc: np.ndarray
+    ) -> None:
+        if not solver.rne_only:
+            raise ValueError("the model's root rows are not the Newton-Euler pass alone: use mj_inverse")
+        self.solver, self.model, self.data = solver, solver.model, data
+        self.qvel, self.qacc = qvel, qacc
+        F = len(qvel)
+        self.gen, self.rot = np.empty((F, 6)), np.empty((F, 9))
+        self.origin, self.centre = np.empty((F, 3)), np.empty((F, 3))
+        b = solver.root_body
+        # MjData's arrays are fixed views: bound once, not per frame.
+        self._views = (data.qvel, data.qacc, data.qfrc_inverse, data.qfrc_inverse[0:6])
+        self._body = (data.xmat[b], data.xpos[b], data.subtree_com[b])
+
+    def take(self, i: int) -> None:
+        """Row i (frame i + 1, whose kinematics ``data`` holds)."""
+        m, d = self.model, self.data
+        d_qvel, d_qacc, d_frc, d_frc6 = self._views
+        d_xmat, d_xpos, d_com = self._body
+        d_qvel[:] = self.qvel[i]
+        d_qacc[:] = self.qacc[i]
+        mujoco.mj_comPos(m, d)
+        mujoco.mj_comVel(m, d)
+        mujoco.mj_rne(m, d, 1, d_frc)
+        self.gen[i] = d_frc6
+        self.rot[i] = d_xmat
+        self.origin[i] = d_xpos
+        self.centre[i] = d_com
+
+    def rows(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(F, 6) root rows (armature included, as ``mj_inverse`` adds it), (F, 3, 3) root rotation,
+        (F, 3) root origin, (F, 3) centre of mass."""
+        gen = self.gen + self.model.dof_armature[0:6] * self.qacc[:, 0:6]
+        return gen, self.rot.reshape(-1, 3, 3), self.origin, self.centre
+
+    def wrench(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`ResidualSolver.root_wrench` of the frames taken."""
+        return self.solver.wrench(*self.rows())
 
 
 class ResidualSolver:
@@ -166,24 +247,36 @@ class ResidualSolver:
         v[:, 0:3] = np.diff(qpos[:, 0:3], axis=0)
         qi = self._quat_q[:, None] + np.arange(4)
         quats = qpos[:, qi]  # (T, 22, 4)
-        rotv = quat_velocity(quats[:-1], quats[1:])
+        quats = quats / np.linalg.norm(quats, axis=-1, keepdims=True)  # once per frame, not per pair
+        rotv = _unit_quat_velocity(quats[:-1], quats[1:])
         vi = self._quat_v[:, None] + np.arange(3)
         v[:, vi] = rotv
         return v * fps
+
+    def differences(self, qpos: np.ndarray, fps: float) -> tuple[np.ndarray, np.ndarray]:
+        """qvel (backward difference) and qacc (second difference) of frames 1..T-2, each (T-2, nv)."""
+        v = self.velocities(qpos, fps)
+        return v[:-1], (v[1:] - v[:-1]) * fps
 
     def root_wrench(self, qpos: np.ndarray, fps: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Net external force (T, 3) and torque about the centre of mass (T, 3) the motion needs, and the
         centre of mass (T, 3); NaN at the first and last frame."""
         T = len(qpos)
+        if T < 3:
+            return np.full((T, 3), np.nan), np.full((T, 3), np.nan), np.full((T, 3), np.nan)
+        qvel, qacc = self.differences(qpos, fps)
+        return self.wrench(*self._free_joint_inverse(qpos[1:-1], qvel, qacc))
+
+    def wrench(
+        self, gen: np.ndarray, rot: np.ndarray, origin: np.ndarray, centre: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(force, torque about the centre of mass, centre of mass), each (T, 3) with NaN rows 0 and T-1,
+        from frames 1..T-2's root rows of ``qfrc_inverse`` (T-2, 6), root rotation (T-2, 3, 3), root
+        origin (T-2, 3) and centre of mass (T-2, 3)."""
+        T = len(gen) + 2
         force = np.full((T, 3), np.nan)
         torque = np.full((T, 3), np.nan)
         com = np.full((T, 3), np.nan)
-        if T < 3:
-            return force, torque, com
-        v = self.velocities(qpos, fps)
-        qvel = v[:-1]  # velocity at frames 1..T-2 (backward difference)
-        qacc = (v[1:] - v[:-1]) * fps
-        gen, rot, origin, centre = self._free_joint_inverse(qpos[1:-1], qvel, qacc)
         f = gen[:, 0:3]
         tau_origin = np.matmul(rot, gen[:, 3:6, None])[..., 0]  # the rotational rows are in the root's frame
         force[1:-1] = f
@@ -197,6 +290,14 @@ class ResidualSolver:
         """Inverse dynamics of each frame (contacts off): the free joint's 6 rows of ``qfrc_inverse``
         (F, 6), the root body's rotation (F, 3, 3) and origin (F, 3), and the centre of mass (F, 3)."""
         m, d = self.model, self.data
+        d_qpos = d.qpos
+        if self.rne_only:  # contacts play no part in the Newton-Euler pass
+            rows = NewtonEulerRows(self, d, qvel, qacc)
+            for i in range(len(qpos)):
+                d_qpos[:] = qpos[i]
+                mujoco.mj_kinematics(m, d)
+                rows.take(i)
+            return rows.rows()
         F = len(qpos)
         gen = np.empty((F, 6))
         rot = np.empty((F, 9))
@@ -204,9 +305,8 @@ class ResidualSolver:
         centre = np.empty((F, 3))
         b = self.root_body
         # MjData's arrays are fixed views: bind them once, outside the loop.
-        d_qpos, d_qvel, d_qacc, d_frc = d.qpos, d.qvel, d.qacc, d.qfrc_inverse
+        d_qvel, d_qacc, d_frc = d.qvel, d.qacc, d.qfrc_inverse
         d_xmat, d_xpos, d_com = d.xmat[b], d.xpos[b], d.subtree_com[b]
-        inverse = _newton_euler if self.rne_only else mujoco.mj_inverse
         saved = m.opt.disableflags
         m.opt.disableflags = saved | mujoco.mjtDisableBit.mjDSBL_CONTACT
         try:
@@ -214,15 +314,13 @@ class ResidualSolver:
                 d_qpos[:] = qpos[i]
                 d_qvel[:] = qvel[i]
                 d_qacc[:] = qacc[i]
-                inverse(m, d)
+                mujoco.mj_inverse(m, d)
                 gen[i] = d_frc[0:6]
                 rot[i] = d_xmat
                 origin[i] = d_xpos
                 centre[i] = d_com
         finally:
             m.opt.disableflags = saved
-        if self.rne_only:
-            gen += m.dof_armature[0:6] * qacc[:, 0:6]  # what mj_inverse adds to the Newton-Euler forces
         return gen, rot.reshape(F, 3, 3), origin, centre
 
     def solve(
@@ -238,20 +336,37 @@ class ResidualSolver:
         qpos = np.asarray(qpos, dtype=np.float64)
         if points.shape[0] != len(qpos):
             raise ValueError(f"support points have {points.shape[0]} frames, qpos has {len(qpos)}")
-        force, torque, com = self.root_wrench(qpos, fps)
-        T = len(qpos)
+        frame_of, point_of = np.nonzero(points[..., 2] < support_height)
+        return self.fit(self.root_wrench(qpos, fps), frame_of, points[frame_of, point_of], mu, torque_length)
+
+    def fit(
+        self,
+        wrench: tuple[np.ndarray, np.ndarray, np.ndarray],
+        frame_of: np.ndarray,
+        points: np.ndarray,
+        mu: float = FRICTION,
+        torque_length: float = TORQUE_LENGTH,
+    ) -> ResidualResult:
+        """The residual of a root wrench (:meth:`root_wrench`'s (force, torque, com)) given the support
+        points that may carry force: ``points`` (P, 3), of frames ``frame_of`` (P,), frame-major (as
+        ``np.nonzero`` orders them: the column order of each frame's fit)."""
+        force, torque, com = wrench
+        T = len(force)
         explained_f = np.zeros((T, 3))
         explained_t = np.zeros((T, 3))
-        # (frame, point) pairs that may carry force, frame-major; every pair's 4 columns side by side.
-        frame_of, point_of = np.nonzero((points[..., 2] < support_height) & np.isfinite(force[:, :1]))
+        keep = np.isfinite(force[frame_of, 0])  # frames 0 and T-1 have no wrench
+        frame_of, points = frame_of[keep], points[keep]
         if len(frame_of):
-            cols = contact_columns(points[frame_of, point_of][:, None], com[frame_of], mu, torque_length)
-            cols = cols.transpose(1, 0, 2).reshape(6, -1)  # (6, 4 P): a frame's pairs are a column block
+            # Every pair's 4 columns side by side: a frame's pairs are a column block of (6, 4 P).
+            cols = contact_columns(points[:, None], com[frame_of], mu, torque_length)
+            cols = cols.transpose(1, 0, 2).reshape(6, -1)
             b = np.concatenate([force, torque / torque_length], axis=1)
             frames, first = np.unique(frame_of, return_index=True)
+            lo = (4 * first).tolist()
+            hi = [*lo[1:], cols.shape[1]]
             lam = np.zeros(cols.shape[1])
-            for t, lo, hi in zip(frames, 4 * first, [*4 * first[1:], cols.shape[1]], strict=True):
-                lam[lo:hi], _ = nnls(cols[:, lo:hi], b[t], maxiter=50 * (hi - lo))
+            for t, a, z in zip(frames.tolist(), lo, hi, strict=True):
+                lam[a:z] = nnls_solution(cols[:, a:z], b[t], 50 * (z - a))
             w = np.add.reduceat(cols * lam, 4 * first, axis=1).T  # (frames, 6) what contact explains
             explained_f[frames], explained_t[frames] = w[:, :3], w[:, 3:] * torque_length
         return ResidualResult(
