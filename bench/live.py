@@ -6,14 +6,16 @@ and onnxruntime against PyTorch per frame (docs/live.md).
   ``act_batch`` of four streams at once (what the server runs for four clients in step), per batch.
 * ``latency_90hz``: ``jlm-env serve`` in a subprocess pinned to one core (tracker work on its event loop,
   one intra-op thread), one client (this process, on the other core) streaming a clip at 90 Hz in real
-  time; p50/p90/p99/max in ms; goal p50 <= 6 ms, p99 <= 15 ms. With the PyTorch tracker and the ONNX one.
+  time; p50/p90/p99/max in ms; goal p50 <= 6 ms, p99 <= 15 ms. With the PyTorch tracker and the ONNX one,
+  each also with ``--busy-poll`` (``latency_90hz_*_busy_poll``: the server's loop never sleeps).
 * ``four_clients_60hz``: four clients at 60 Hz each at once (started together, so in step), the server
   on every core: PyTorch with one worker thread (each round of four frames one batched step, the event
   loop reading and sending meanwhile), onnxruntime (no batched step) with a worker per core; ``missed``
   counts frames whose body did not come back within one frame period (16.7 ms) or at all (``late`` +
   ``dropped`` + ``lost``); goal: none. ``four_clients_60hz_staggered``: the same, the clients a quarter
   period apart (out of step, as independent headsets are: a frame is batched only with those that
-  arrived while the server was busy).
+  arrived while the server was busy). PyTorch also with ``--workers 0`` (``*_workers0``: the batch on the
+  event loop's own thread, no worker thread contending for the GIL between its many small ops).
 
 Each case also records the server's own work per frame from its ``/stats`` (parse, session, tracker,
 reply; wall and CPU ms of its thread, a batch's time shared among its frames), the batch sizes, and the
@@ -154,23 +156,27 @@ def main() -> None:
         }
         for name, args in trackers.items():
             # one client at 90 Hz, the server on one core, tracker work on its event loop (nothing to overlap)
+            # (and the same with --busy-poll: the loop never sleeps, so the core stays awake between frames)
             os.sched_setaffinity(0, client_cpus)
-            with serve_process(*args, "--workers", "0", timeout=600.0, cpus=server_cpu) as url:
-                run_streams(url, clip[:61], 60.0, 1)  # warm-up
-                results[f"latency_90hz_{name}"] = dict(
-                    run_streams(url, clip, 90.0, 1)[0], server=server_stats(url)
-                )
+            for suffix, poll in (("", []), ("_busy_poll", ["--busy-poll"])):
+                with serve_process(*args, "--workers", "0", *poll, timeout=600.0, cpus=server_cpu) as url:
+                    run_streams(url, clip[:61], 60.0, 1)  # warm-up
+                    results[f"latency_90hz_{name}{suffix}"] = dict(
+                        run_streams(url, clip, 90.0, 1)[0], server=server_stats(url)
+                    )
             # four clients at 60 Hz, the server on every core: PyTorch runs a round of the four frames as
             # one batch in one worker thread (its event loop reading and sending meanwhile); onnxruntime,
-            # which has no batched step, runs frames side by side in a worker per core
+            # which has no batched step, runs frames side by side in a worker per core. PyTorch also with
+            # the batch on the event loop itself (``_workers0``: no second thread taking the GIL from it)
             os.sched_setaffinity(0, set(cpus))
-            workers = "1" if name == "pytorch" else str(len(cpus))
-            for case, stagger in (("four_clients_60hz", 0.0), ("four_clients_60hz_staggered", 0.25)):
-                with serve_process(*args, "--workers", workers, timeout=600.0) as url:
-                    run_streams(url, clip[:61], 60.0, 1)
-                    results[f"{case}_{name}"] = {
-                        "clients": run_streams(url, clip, 60.0, 4, stagger),
-                        "server": server_stats(url),
-                    }
+            variants = [("", "1"), ("_workers0", "0")] if name == "pytorch" else [("", str(len(cpus)))]
+            for suffix, workers in variants:
+                for case, stagger in (("four_clients_60hz", 0.0), ("four_clients_60hz_staggered", 0.25)):
+                    with serve_process(*args, "--workers", workers, timeout=600.0) as url:
+                        run_streams(url, clip[:61], 60.0, 1)
+                        results[f"{case}_{name}{suffix}"] = {
+                            "clients": run_streams(url, clip, 60.0, 4, stagger),
+                            "server": server_stats(url),
+                        }
     results["load_average_1min"] = round(os.getloadavg()[0], 2)
     write_result("live", results)

@@ -189,3 +189,26 @@ def test_a_server_behind_drops_the_oldest_frames_and_answers_each(tmp_path):
         assert sorted(r["seq"] for r in replies) == list(range(20))  # one reply per frame
         assert dropped and server.stats["dropped"] == len(dropped)
         assert replies[-1]["type"] == "body" and replies[-1]["seq"] == 19 and replies[-1]["frame"] is not None
+
+
+def test_a_busy_polling_server_serves_the_same_bodies(tracker):
+    """``busy_poll`` (one core's event loop never sleeping) changes when work is noticed, not what it
+    gives: two streams against it equal ``predict``; it refuses worker threads, whose GIL it would hold."""
+    with pytest.raises(ValueError, match="workers=0"):
+        live_server(tracker, busy_poll=True).__enter__()
+    clips = [make_synthetic_clip(61, seed=s) for s in (8, 9)]
+    with live_server(tracker, busy_poll=True, workers=0) as server:
+
+        async def both():
+            return await asyncio.gather(
+                *(
+                    stream(server.url, replay_messages(c, Replay("openxr")), "openxr", speed=0.0)
+                    for c in clips
+                )
+            )
+
+        results = asyncio.run(both())
+    for clip, result in zip(clips, results, strict=True):
+        assert len(result.replies) == 61
+        diff = check_stream(clip, result, "openxr")
+        assert max(diff["max_quat_diff"], diff["max_relative_position_diff"]) < 1e-5, diff

@@ -49,6 +49,7 @@ def _cmd_serve(args: argparse.Namespace) -> int:
         max_batch=args.max_batch,
         batch_wait=args.batch_wait_ms / 1e3,
         max_pending=args.max_pending,
+        busy_poll=args.busy_poll,
     )
     server = LiveServer(tracker, config)
 
@@ -132,6 +133,12 @@ def register(subparsers: Any) -> None:
     )
     p.add_argument(
         "--max-pending", type=int, default=2, help="frames waiting per client before the oldest is dropped"
+    )
+    p.add_argument(
+        "--busy-poll",
+        action="store_true",
+        help="poll sockets without sleeping: lower latency on a core of its own, at 100%% of it "
+        "(needs --workers 0)",
     )
     p.add_argument("--threads", type=int, default=1, help="intra-op threads of the tracker (0: its default)")
     p.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0: never)")

@@ -87,6 +87,7 @@ class ServerConfig:
     ping_timeout: float = 10.0  # ... and dropped (its state freed) if it does not answer in time
     close_timeout: float = 2.0  # how long a closing connection waits for the client's goodbye
     watch_queue: int = 4  # bodies buffered per live-view connection (older ones are dropped)
+    busy_poll: bool = False  # the event loop polls its sockets without sleeping (needs workers=0)
 
 
 @dataclass(eq=False)
@@ -143,6 +144,11 @@ class LiveServer:
 
     def __init__(self, tracker: Tracker, config: ServerConfig = ServerConfig()) -> None:
         get_convention(config.convention)  # fail early on a bad default
+        if config.busy_poll and config.workers != 0:
+            raise ValueError(
+                "busy_poll (--busy-poll) needs workers=0 (--workers 0): "
+                "a spinning event loop would hold the GIL the worker threads need"
+            )
         self.prototype, self.config = tracker, config
         self.offsets = Skeleton.smpl(config.body).offsets
         self.sessions: dict[int, Session] = {}
@@ -152,6 +158,7 @@ class LiveServer:
         self._conns: dict[int, _Connection] = {}
         self._work: asyncio.Event | None = None  # set when the scheduler may have work
         self._scheduler: asyncio.Task | None = None
+        self._spinner: asyncio.Task | None = None
         self._in_flight = 0
         self._batches: set[asyncio.Task] = set()  # batches running in the pool
         # frames per batch: a tracker without a batched step takes them one by one (several workers then
@@ -169,6 +176,8 @@ class LiveServer:
         c = self.config
         self._work = asyncio.Event()
         self._scheduler = asyncio.create_task(self._schedule())
+        if c.busy_poll:
+            self._spinner = asyncio.create_task(self._spin())
         self._server = await serve(
             self._handle,
             c.host,
@@ -188,10 +197,11 @@ class LiveServer:
         if self._server is not None:
             self._server.close()
             await self._server.wait_closed()
-        if self._scheduler is not None:
-            self._scheduler.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await self._scheduler
+        for task in (self._scheduler, self._spinner):
+            if task is not None:
+                task.cancel()
+                with contextlib.suppress(asyncio.CancelledError):
+                    await task
         if self._pool is not None:
             self._pool.shutdown(wait=True)
 
@@ -206,6 +216,15 @@ class LiveServer:
             await asyncio.sleep(duration) if duration else await asyncio.Future()
         finally:
             await self.stop()
+
+    @staticmethod
+    async def _spin() -> None:
+        """Keep the event loop's callback queue never empty, so that it polls its sockets with a zero
+        timeout instead of sleeping in the kernel (``busy_poll``). The core then stays awake and its caches
+        warm between frames: on an idle core a tracker step after a sleep costs more than back to back
+        (docs/live.md, "Busy polling"), at the price of the whole core."""
+        while True:
+            await asyncio.sleep(0)
 
     @property
     def url(self) -> str:
