@@ -65,10 +65,11 @@ def test_the_graph_names_its_state(jlm_export):
     model = onnx.load(str(out))
     ins = {i.name: [d.dim_value for d in i.type.tensor_type.shape.dim] for i in model.graph.input}
     outs = {o.name: [d.dim_value for d in o.type.tensor_type.shape.dim] for o in model.graph.output}
-    assert ins == {"observation": [1, 54], "state": [21, 45, 32], "count": [1]}
-    assert outs == {"pose": [1, 132], "next_state": [21, 45, 32], "next_count": [1]}
+    window = make_tracker("jlm").window  # the shipped weights' own (their config says)
+    assert ins == {"observation": [1, 54], "state": [window, 45, 32], "count": [1]}
+    assert outs == {"pose": [1, 132], "next_state": [window, 45, 32], "next_count": [1]}
     meta = {p.key: p.value for p in model.metadata_props}
-    assert meta["tracker"] == "jlm:small" and meta["window"] == "21"
+    assert meta["tracker"] == "jlm:small" and meta["window"] == str(window)
 
 
 def test_a_graph_without_its_frame_graph_still_streams(jlm_export, clip, tmp_path):
