@@ -13,7 +13,7 @@ It also times a stock ``nn.TransformerEncoderLayer`` of jlm:paper's size (width 
 machine in the same run: the bf16/fp32 speed-up this CPU offers, beside the one jlm:paper gets.
 
 ``python -m bench trackers``; ``JLM_BENCH_TRACKERS=jlm:small,jlm:paper`` restricts the set (``none``: only the
-plain layer).
+plain layer) and writes ``bench/results/trackers-<set>.json`` instead of ``trackers.json``.
 """
 
 from __future__ import annotations
@@ -179,7 +179,10 @@ def main() -> None:
             layer["jlm_paper_speedup"] = round(ours, 2)
             layer["jlm_paper_share_of_autocast_speedup"] = round(ours / layer["speedup_autocast"], 2)
         print("plain layer", threads, layer, flush=True)
-    write_result("trackers", results)
+    # a restricted set goes to its own file: the full run's results stay as they were
+    write_result(
+        "trackers" if not chosen else "trackers-" + chosen.replace(":", "_").replace(",", "+"), results
+    )
 
 
 if __name__ == "__main__":
