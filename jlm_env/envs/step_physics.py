@@ -20,8 +20,7 @@ from jlm_env.physics.replay import Replayer
 from jlm_env.skeleton import NUM_JOINTS
 
 #: FOOT_GEOMS columns (L_Ankle, L_Foot, R_Ankle, R_Foot) in the env's contact order, joints (7, 8, 10, 11).
-CONTACT_ORDER = [0, 2, 1, 3]
-_CONTACT_ORDER = np.array(CONTACT_ORDER)  # an index array: a list is converted again on every step
+CONTACT_ORDER = np.array([0, 2, 1, 3])  # an index array (a list would be converted again on every step)
 
 
 @dataclass
@@ -108,6 +107,7 @@ class StepPhysics:
         self._bind_views()
         self._xpos = np.zeros((num_frames, G, 3))
         self._xmat = np.zeros((num_frames, G, 9))
+        self._bottom = np.zeros((num_frames, G))
         self._lowest = np.zeros(num_frames)
         self._foot = np.zeros((num_frames, 4))
         self._foot_xy = np.zeros((num_frames, 4, 2))
@@ -127,14 +127,16 @@ class StepPhysics:
         xpos, xmat = self._xpos[k], self._xmat[k]
         xpos[:] = geom_xpos
         xmat[:] = geom_xmat
-        bottom = r.geom_bottoms(xpos, xmat)  # the replayer's exact bottom heights (same formula as replay())
+        # exact bottom heights (replay()'s formula), kept for the episode's residual
+        bottom = self._bottom[k]
+        bottom[:] = r.geom_bottoms(xpos, xmat)
         lowest = float(bottom.min())
         self._lowest[k] = lowest
         feet = bottom[r.foot_cols]
         self._foot[k] = feet
         self._foot_xy[k] = xpos[r.foot_cols, :2]
         self._n = k + 1
-        return feet[_CONTACT_ORDER] < CONTACT_HEIGHT, max(0.0, -lowest)
+        return feet[CONTACT_ORDER] < CONTACT_HEIGHT, max(0.0, -lowest)
 
     def _fill_quats(self, local: np.ndarray) -> None:
         """The joint quaternions of ``Replayer.qpos_from_pose`` for one frame, written into ``data.qpos``
@@ -151,7 +153,7 @@ class StepPhysics:
         if residual:
             r = self.replayer
             solver = r.residual_solver
-            near = r.support_points_near(self._xpos[:n], self._xmat[:n])
+            near = r.support_points_near(self._xpos[:n], self._xmat[:n], bottom=self._bottom[:n])
             force = solver.fit(solver.root_wrench(self._qpos[:n], fps), *near).force
         foot = self._foot[:n]
         return EpisodeReplay(

@@ -315,8 +315,6 @@ class Replayer:
         (``data.geom_xpos``/``geom_xmat`` at the columns ``geom_ids``)."""
         return xpos[..., 2] - (np.abs(xmat[..., 6:9]) * self._ext).sum(axis=-1) - self._rad
 
-    _bottoms = geom_bottoms  # (older name, used by jlm_env.envs.step_physics)
-
     def support_points(self, xpos: np.ndarray, xmat: np.ndarray) -> np.ndarray:
         """(..., K, 3) geom bottom points that can carry contact: the 8 corners of each box, the bottom of
         each capsule end cap and of each sphere (world, floor at z = 0)."""
@@ -397,7 +395,7 @@ class Replayer:
         mujoco.mj_kinematics(m, d)
         mujoco.mj_collision(m, d)
         xpos, xmat = d.geom_xpos[self.geom_ids], d.geom_xmat[self.geom_ids]
-        bottom = self._bottoms(xpos, xmat)
+        bottom = self.geom_bottoms(xpos, xmat)
         low = int(np.argmin(bottom))
         fg = bottom[self.foot_cols]
         geom, dist, pos = self._read_contacts()
@@ -490,7 +488,7 @@ class Replayer:
                 rows.take(t - 1)
         xpos, xmat = xpos_all[:, self.geom_ids], xmat_all[:, self.geom_ids]
         frame, geom, dist, pos = self._floor_contacts(counts, geoms, dists, poss)
-        bottom = self._bottoms(xpos, xmat)
+        bottom = self.geom_bottoms(xpos, xmat)
         fg = bottom[:, self.foot_cols]
         result = ReplayResult(
             fps=float(fps),
