@@ -76,6 +76,11 @@ class AvatarJLMConfig:
     replace_tracked: bool = True  # stage 1: tracked positions/rotations replaced by the input's
     temporal_after_first_spatial: bool = False  # True: the first spatial layer is per-frame (cacheable)
     rest_pose_init: bool = False  # True: both pose regressors start near the rest pose (see rest_pose_init)
+    # 0: the temporal layers attend over the whole window (released). k > 0: causal banded attention, each
+    # frame to itself and its k - 1 predecessors, with a learned logit bias per layer, head and offset in
+    # place of the temporal embedding (ours; see band_bias): then every layer of a frame is computed once,
+    # when it arrives, and ``window`` is only the training crop's length.
+    temporal_band: int = 0
     # Training loss options (ours; 0 = off, the released loss): weights of the global-rotation and the
     # rotation-continuity terms (policies.losses.JLMLossWeights.global_rotation / rotation_continuity).
     loss_global_rotation: float = 0.0
@@ -185,6 +190,22 @@ def layer_forward(block: nn.TransformerEncoder, x: torch.Tensor, last_only: bool
     return encoder_layer_forward(block.layers[0], x, last_only)
 
 
+#: Logit bias of a key outside a frame's band: exp(-1e9) is exactly 0 in float32 (and in bf16).
+OUTSIDE_BAND = -1e9
+
+
+def band_bias(bias: torch.Tensor, queries: int, keys: int) -> torch.Tensor:
+    """Causal banded attention logits' bias: (H, k) learned per offset -> (1, H, queries, keys), the queries
+    being the last ``queries`` of ``keys`` consecutive frames. Query frame t sees key frames t - k + 1 .. t,
+    key t - j with ``bias[:, j]``; any other key gets :data:`OUTSIDE_BAND`."""
+    k = bias.shape[-1]
+    offset = torch.arange(keys - queries, keys, device=bias.device)[:, None] - torch.arange(
+        keys, device=bias.device
+    )
+    inside = (offset >= 0) & (offset < k)
+    return torch.where(inside, bias[:, offset.clamp(0, k - 1)], OUTSIDE_BAND)[None]
+
+
 class AlternatingEncoder(nn.Module):
     """``num_blocks`` x [spatial layer over the 45 tokens of a frame, temporal layer over the frames of a
     token]; the input token (last) is reset to its embedded value after every layer. Since the temporal
@@ -209,12 +230,14 @@ class AlternatingEncoder(nn.Module):
         ref: torch.Tensor,
         last_only: bool = False,
         key_bias: torch.Tensor | None = None,
+        queries: int = 0,
     ) -> torch.Tensor:
-        """(B, W, 45, D) -> (B, W, 45, D), or (B, 1, 45, D) for the last frame only; ``key_bias``
-        (1, 1, 1, W) hides frames from the attention (``policies.layers.encoder_layer_forward``)."""
+        """(B, W, 45, D) -> (B, W, 45, D), or (B, q, 45, D) for the last ``queries`` frames only (1 with
+        ``last_only``); ``key_bias`` (1, 1 or H, 1 or q, W) is added to the attention logits: it hides frames
+        or biases them (``policies.layers.encoder_layer_forward``)."""
         B, W, N, D = x.shape
         seq = x[:, :, :-1].permute(0, 2, 1, 3).reshape(B * (N - 1), W, D)
-        y = encoder_layer_forward(self.TTB[i].layers[0], seq, last_only, key_bias)
+        y = encoder_layer_forward(self.TTB[i].layers[0], seq, last_only, key_bias, queries)
         y = y.reshape(B, N - 1, -1, D).permute(0, 2, 1, 3)
         return torch.cat([y, ref[:, -y.shape[1] :, None]], dim=2)
 
@@ -224,9 +247,12 @@ class MotionNet(nn.Module):
 
     def __init__(self, c: AvatarJLMConfig) -> None:
         super().__init__()
-        self.temp_embed = nn.Parameter(torch.zeros(1, c.max_frames, 1, c.token_dim))
+        if c.temporal_band > 0:  # relative positions (band_bias), nothing tied to a place in the window
+            self.temporal_bias = nn.Parameter(torch.zeros(c.num_blocks, c.nhead, c.temporal_band))
+        else:
+            self.temp_embed = nn.Parameter(torch.zeros(1, c.max_frames, 1, c.token_dim))
+            nn.init.trunc_normal_(self.temp_embed, std=0.02, a=-2.0, b=2.0)
         self.joint_position_embed = nn.Parameter(torch.zeros(1, 1, NUM_TOKENS, c.token_dim))
-        nn.init.trunc_normal_(self.temp_embed, std=0.02, a=-2.0, b=2.0)
         nn.init.trunc_normal_(self.joint_position_embed, std=0.02, a=-2.0, b=2.0)
         self.transformer = AlternatingEncoder(c)
         self.param_regressor = nn.Sequential(
@@ -352,6 +378,9 @@ class AvatarJLM(nn.Module):
         frame (the streaming case: the last temporal layer is then evaluated for the last frame only)."""
         c, enc = self.config, self.motion_net.transformer
         W = tokens.shape[1]
+        if c.temporal_band > 0:
+            features = self.encode_banded(tokens)[0]
+            return features[:, -1:] if last_only else features
         if W > c.max_frames:
             raise ValueError(
                 f"AvatarJLM: window of {W} frames exceeds the temporal embedding ({c.max_frames})"
@@ -363,6 +392,27 @@ class AvatarJLM(nn.Module):
                 x = enc.spatial(i, x, ref)
             x = enc.temporal(i, x, ref, last_only=last_only and i == c.num_blocks - 1)
         return x
+
+    def encode_banded(
+        self, tokens: torch.Tensor, past: Sequence[torch.Tensor] | None = None
+    ) -> tuple[torch.Tensor, list[torch.Tensor]]:
+        """``temporal_band`` configurations: (B, n, 45, D) tokens of n consecutive frames -> their features
+        (B, n, 45, D), and each temporal layer's input for these frames (``num_blocks`` x (B, n, 45, D)).
+        ``past``: the frames before them, as those layer inputs of an earlier call (any number of frames;
+        the last k - 1 are used), or None at a sequence's start. Training (the whole window, no past),
+        streaming (one frame and its past) and ``predict`` (chunks of a clip) are this one computation."""
+        c, enc = self.config, self.motion_net.transformer
+        n, k = tokens.shape[1], c.temporal_band
+        x, inputs = tokens, []
+        for i in range(c.num_blocks):
+            if i > 0 or not c.temporal_after_first_spatial:
+                x = enc.spatial(i, x, x[:, :, -1])
+            inputs.append(x)
+            if past is not None and k > 1:
+                x = torch.cat([past[i][:, -(k - 1) :], x], dim=1)
+            bias = band_bias(self.motion_net.temporal_bias[i], n, x.shape[1])
+            x = enc.temporal(i, x, x[:, :, -1], key_bias=bias, queries=n)
+        return x, inputs
 
     def regress(self, features: torch.Tensor) -> torch.Tensor:
         """(..., 45, D) -> (..., 132) pose of each frame."""
@@ -402,7 +452,16 @@ class JLMTracker(ModelTracker):
     ) -> None:
         if not isinstance(model, AvatarJLM):
             raise TypeError(f"JLMTracker needs an AvatarJLM model, got {type(model).__name__}")
-        window = model.config.window if window is None else window
+        c = model.config
+        if c.temporal_band > 0:  # the context is the receptive field of the banded layers
+            field = c.num_blocks * (c.temporal_band - 1) + 1
+            if window not in (None, field):
+                raise ValueError(
+                    f"JLMTracker: a banded model (temporal_band={c.temporal_band}) sees the last {field} "
+                    f"frames; its window cannot be set (got {window})"
+                )
+            window = field
+        window = c.window if window is None else window
         if start != "grow":
             raise ValueError(
                 "JLMTracker: AvatarJLM takes windows of any length; only start='grow' is supported"
@@ -414,11 +473,17 @@ class JLMTracker(ModelTracker):
         super().__init__(model, window, name=name, start=start, bf16=bf16, batch_size=batch_size)
         self.frame_chunk = int(frame_chunk)
         self._cache: deque[torch.Tensor] = deque(maxlen=self.window)
+        self._past: list[torch.Tensor] | None = None  # banded: each temporal layer's last k - 1 inputs
         # The encoder's weights rounded to bf16 once, not by autocast on every frame (same numbers).
         self._encoder = bf16_weight_twin(self.model, "motion_net.transformer") if bf16 else self.model
 
     def reset(self) -> None:
         self._cache.clear()
+        self._past = None
+
+    @property
+    def banded(self) -> bool:
+        return self.model.config.temporal_band > 0
 
     def _frame_tokens(self, signals: torch.Tensor) -> torch.Tensor:
         """(T, 54) -> (T, 45, D) per-frame tokens, in chunks of frames."""
@@ -436,15 +501,35 @@ class JLMTracker(ModelTracker):
             features = self._encoder.encode(windows, last_only=True)
         return self.model.regress(features.float())[:, -1].float().cpu()
 
+    def _banded_poses(
+        self, tokens: torch.Tensor, past: list[torch.Tensor] | None
+    ) -> tuple[torch.Tensor, list[torch.Tensor]]:
+        """Banded models: (B, n, 45, D) tokens of the next n frames of B streams and their past -> (B, n,
+        132) float32 poses and the new past (the last k - 1 layer inputs; see ``AvatarJLM.encode_banded``)."""
+        with autocast(self.device, self.bf16):
+            features, inputs = self._encoder.encode_banded(tokens, past)
+        keep = self.model.config.temporal_band - 1
+        joined = inputs if past is None else [torch.cat(p, dim=1) for p in zip(past, inputs, strict=True)]
+        new_past = [x[:, max(0, x.shape[1] - keep) :] for x in joined]
+        return self.model.regress(features.float()).float().cpu(), new_past
+
     def prime(self, history: np.ndarray) -> None:
         s = torch.from_numpy(check_signals(history)[-self.window :])
         with torch.inference_mode():
-            self._cache.extend(self._frame_tokens(s))
+            tokens = self._frame_tokens(s)
+            if self.banded:
+                self._past = self._banded_poses(tokens[None], self._past)[1]
+            else:
+                self._cache.extend(tokens)
 
     def act(self, observation: np.ndarray) -> np.ndarray:
         obs = torch.from_numpy(check_observation(observation))
         with torch.inference_mode():
-            self._cache.append(self._frame_tokens(obs[None])[0])
+            tokens = self._frame_tokens(obs[None])
+            if self.banded:
+                pose, self._past = self._banded_poses(tokens[None], self._past)
+                return pose[0, -1].numpy()
+            self._cache.append(tokens[0])
             return self._last_pose(torch.stack(tuple(self._cache))[None])[0].numpy()
 
     def act_batch(
@@ -464,11 +549,13 @@ class JLMTracker(ModelTracker):
             raise ValueError("act_batch: one observation (and history) for each of distinct streams")
         if any(s.model is not self.model or s.window != self.window for s in streams):
             raise ValueError("act_batch: the streams must share this tracker's model and window")
+        out = np.empty((len(obs), POSE_DIM), dtype=np.float32)
+        if self.banded:
+            return self._act_batch_banded(streams, obs, histories, out)
         frames = [
             o if h is None else np.concatenate([check_signals(h)[-self.window :], o])
             for h, o in zip(histories, obs, strict=True)
         ]
-        out = np.empty((len(obs), POSE_DIM), dtype=np.float32)
         with torch.inference_mode():
             tokens = self._frame_tokens(torch.from_numpy(np.concatenate(frames)))
             by_length: dict[int, list[int]] = {}
@@ -482,12 +569,45 @@ class JLMTracker(ModelTracker):
                 out[rows] = self._last_pose(windows).numpy()
         return out
 
+    def _act_batch_banded(
+        self,
+        streams: Sequence[JLMTracker],
+        obs: list[np.ndarray],
+        histories: list[np.ndarray | None],
+        out: np.ndarray,
+    ) -> np.ndarray:
+        """``act_batch`` of banded models: histories primed stream by stream, then one step for each group
+        of streams whose past holds the same number of frames (all of them, once past k - 1 frames)."""
+        for s, h in zip(streams, histories, strict=True):
+            if h is not None:
+                s.prime(h)
+        with torch.inference_mode():
+            tokens = self._frame_tokens(torch.from_numpy(np.concatenate(obs)))[:, None]
+            by_length: dict[int, list[int]] = {}
+            for i, s in enumerate(streams):
+                by_length.setdefault(0 if s._past is None else s._past[0].shape[1], []).append(i)
+            for length, rows in by_length.items():
+                past = None
+                if length:
+                    past = [torch.cat(level) for level in zip(*(streams[i]._past for i in rows), strict=True)]
+                pose, new_past = self._banded_poses(tokens[rows], past)
+                out[rows] = pose[:, -1].numpy()
+                for b, i in enumerate(rows):
+                    streams[i]._past = [x[b : b + 1] for x in new_past]
+        return out
+
     def predict(self, signals: np.ndarray) -> np.ndarray:
         s = torch.from_numpy(check_signals(signals))
         T, W = s.shape[0], self.window
         out = np.empty((T, 132), dtype=np.float32)
         with torch.inference_mode():
             tokens = self._frame_tokens(s)
+            if self.banded:  # the whole clip, chunk after chunk, each with its predecessors' past
+                past = None
+                for a in range(0, T, self.frame_chunk):
+                    pose, past = self._banded_poses(tokens[None, a : a + self.frame_chunk], past)
+                    out[a : a + pose.shape[1]] = pose[0].numpy()
+                return out
             for t in range(min(W - 1, T)):  # growing windows at the start
                 out[t] = self._last_pose(tokens[None, : t + 1])[0].numpy()
             if T >= W:

@@ -14,13 +14,16 @@ def encoder_layer_forward(
     x: torch.Tensor,
     last_only: bool = False,
     key_bias: torch.Tensor | None = None,
+    queries: int = 0,
 ) -> torch.Tensor:
     """A post-norm ``nn.TransformerEncoderLayer`` (ReLU, batch_first) on (N, L, D), written out: the same
     numbers as ``layer(x)``, but faster on CPU for many short sequences than PyTorch's fused path.
     ``last_only``: the output at the last position only, (N, 1, D), attending to all L positions: what a
     causal tracker needs from the last layer of a window. ``key_bias``: added to the attention logits,
     broadcast to (N, H, L_query, L): a large negative value hides a position (fixed-size windows that are
-    not full yet, as in ``policies.export_onnx``)."""
+    not full yet, as in ``policies.export_onnx``). ``queries``: the outputs at the last ``queries`` positions
+    only, (N, queries, D), each attending to all L positions under ``key_bias`` (``last_only`` is
+    ``queries=1``; 0 = every position)."""
     if layer.norm_first:
         raise ValueError("encoder_layer_forward: only post-norm layers (norm_first=False)")
     attn = layer.self_attn
@@ -31,8 +34,9 @@ def encoder_layer_forward(
     N, L, D = x.shape
     H = attn.num_heads
     w, b = attn.in_proj_weight, attn.in_proj_bias
-    if last_only:
-        q_in = x[:, -1:].contiguous()
+    queries = 1 if last_only else queries
+    if 0 < queries < L:
+        q_in = x[:, -queries:].contiguous()
         q = F.linear(q_in, w[:D], b[:D])
         k, v = F.linear(x, w[D:], b[D:]).chunk(2, dim=-1)
     else:
@@ -52,6 +56,7 @@ def attention(
     products, which beat PyTorch's fused CPU kernel on many short sequences; wide heads use the fused
     kernel."""
     if q.shape[-1] >= 32 or q.is_cuda:
+        bias = None if bias is None else bias.to(q.dtype)
         return F.scaled_dot_product_attention(q, k, v, attn_mask=bias, dropout_p=dropout)
     logits = (q * q.shape[-1] ** -0.5) @ k.transpose(-1, -2)
     w = torch.softmax(logits if bias is None else logits + bias, dim=-1)

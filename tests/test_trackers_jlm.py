@@ -258,6 +258,71 @@ def test_small_streaming_equals_batched_and_forward() -> None:
     assert np.allclose(tracker.act(s[0]), streamed[0], atol=1e-6)  # reset starts a new stream
 
 
+def banded(band: int = 5, **overrides) -> AvatarJLM:
+    """``small`` with causal banded temporal attention, its offset biases made non-zero."""
+    torch.manual_seed(2)
+    model = JLM.build_model("small", temporal_band=band, window=12, **overrides).eval()
+    with torch.no_grad():
+        model.motion_net.temporal_bias.normal_()
+    return model
+
+
+def test_band_bias_is_causal_banded_and_relative() -> None:
+    from policies.jlm import OUTSIDE_BAND, band_bias
+
+    bias = torch.arange(6.0).reshape(2, 3)  # 2 heads, offsets 0, 1, 2
+    full = band_bias(bias, 5, 5)[0]
+    assert full.shape == (2, 5, 5)
+    for t in range(5):
+        for j in range(5):
+            expected = bias[:, t - j] if 0 <= t - j < 3 else torch.full((2,), OUTSIDE_BAND)
+            assert torch.equal(full[:, t, j], expected), (t, j)
+    assert torch.equal(band_bias(bias, 2, 5)[0], full[:, 3:])  # the last queries of the same frames
+
+
+@pytest.mark.parametrize("first_spatial_cached", [True, False])
+def test_banded_streaming_equals_predict_prime_batch_and_forward(first_spatial_cached: bool) -> None:
+    model = banded(temporal_after_first_spatial=first_spatial_cached)
+    assert "motion_net.temp_embed" not in model.state_dict()  # no absolute place in a window
+    s = signals(60, seed=11)
+    tracker = JLMTracker(model, frame_chunk=16)
+    assert tracker.window == 2 * (5 - 1) + 1  # the receptive field of two banded layers
+    streamed = np.stack([tracker.act(f) for f in s])
+    predicted = tracker.predict(s)  # four chunks, each continuing the one before
+    assert np.allclose(streamed, predicted, atol=1e-5), np.abs(streamed - predicted).max()
+    with torch.no_grad():  # the training forward on a window from the clip's start: the same poses
+        forward = model(torch.from_numpy(s[None, :12]))["pose"][0].numpy()
+    assert np.allclose(forward, predicted[:12], atol=1e-5)
+    tracker.reset()
+    tracker.prime(s[:40])  # the last 9 frames of it are all the next frame needs
+    assert np.allclose(tracker.act(s[40]), predicted[40], atol=1e-5)
+    streams = [JLMTracker(model) for _ in range(3)]
+    rows = []
+    for t in range(20):  # stream 1 joins at its frame 7 with a history, stream 2 starts at frame 0
+        histories = [None, s[:7] if t == 0 else None, None]
+        obs = np.stack([s[t], s[t + 7], s[t]])
+        rows.append(streams[0].act_batch(streams, obs, histories))
+    rows = np.stack(rows)
+    assert np.allclose(rows[:, 0], predicted[:20], atol=1e-5)
+    assert np.allclose(rows[:, 1], predicted[7:27], atol=1e-5)
+    with pytest.raises(ValueError, match="banded"):
+        JLMTracker(model, window=21)
+
+
+def test_banded_frames_never_see_the_future_or_beyond_the_field() -> None:
+    model = banded()
+    s = signals(30, seed=12)
+    base = JLMTracker(model).predict(s)
+    later = s.copy()
+    later[20:] += 0.5  # a change from frame 20 on: poses before it must not move
+    moved = np.abs(JLMTracker(model).predict(later) - base).max(axis=1)
+    assert moved[:20].max() == 0 and moved[20] > 0
+    earlier = s.copy()
+    earlier[:5] += 0.5  # frames 0-4 reach frame 4 + 8 at most (two layers of band 5)
+    moved = np.abs(JLMTracker(model).predict(earlier) - base).max(axis=1)
+    assert moved[12] > 0 and moved[13:].max() == 0
+
+
 def test_small_bf16_stays_close_to_fp32() -> None:
     torch.manual_seed(0)
     model = JLM.build_model("small").eval()
@@ -289,9 +354,9 @@ def test_bf16_weight_twin_gives_autocast_numbers_bit_for_bit_and_shares_the_rest
     assert {p.dtype for p in model.parameters()} == {torch.float32}  # the model itself is untouched
 
 
-@pytest.mark.parametrize("config", ["small", "tiny-paper"])
+@pytest.mark.parametrize("config", ["small", "tiny-paper", "banded"])
 def test_forward_backward_reaches_every_parameter(config: str) -> None:
-    model = JLM.build_model("small") if config == "small" else tiny()
+    model = {"small": lambda: JLM.build_model("small"), "tiny-paper": tiny, "banded": banded}[config]()
     model.train()
     x = torch.from_numpy(np.stack([signals(8, seed=1), signals(8, seed=2)]))
     mask = torch.zeros(2, 8, 22, dtype=torch.bool)
@@ -301,7 +366,8 @@ def test_forward_backward_reaches_every_parameter(config: str) -> None:
     loss.backward()
     for name, p in model.named_parameters():
         assert p.grad is not None and torch.isfinite(p.grad).all(), name
-    assert model.motion_net.temp_embed.grad[:, 8:].abs().sum() == 0  # frames beyond the window: untouched
+    if config != "banded":
+        assert model.motion_net.temp_embed.grad[:, 8:].abs().sum() == 0  # beyond the window: untouched
 
 
 def test_token_mask_changes_the_output_and_is_checked() -> None:
