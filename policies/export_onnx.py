@@ -9,6 +9,10 @@ from the temporal attention by a -1e9 logit bias and take no temporal embedding,
 stream give exactly the PyTorch tracker's growing windows. An engine keeps ``state``/``count`` between
 frames and starts a stream from zeros (``count`` 0); the shapes never change, so they can be allocated once.
 
+AvatarJLM configurations with ``temporal_band`` k (causal banded attention) cache more and run less: ``state``
+(num_blocks, k - 1, 45, D) holds each temporal layer's input of the last k - 1 frames, ``count`` how many
+of those k - 1 slots are filled, and a frame runs every layer once, for itself (:class:`BandedJLMStep`).
+
 :func:`export_onnx` writes the graph, and beside it the frame graph (:class:`FrameStep`): a frame's slot of
 ``state`` without the encoder, for frames whose pose is not needed. :class:`policies.onnx_tracker.OnnxTracker`
 runs them with onnxruntime behind the ``Tracker`` interface.
@@ -26,7 +30,7 @@ from torch import nn
 from jlm_env.signals import SIGNAL_DIM
 from jlm_env.trackers import Tracker
 from policies.avatarposer import AvatarPoser
-from policies.jlm import NUM_TOKENS, AvatarJLM
+from policies.jlm import NUM_TOKENS, AvatarJLM, band_bias
 from policies.layers import encoder_layer_forward
 
 #: Logit bias of an empty window slot: exp(-1e9) is exactly 0 in float32.
@@ -38,6 +42,9 @@ OUTPUTS = ("pose", "next_state", "next_count")
 class StreamStep(nn.Module):
     """One streamed frame of a windowed tracker with its cache as state (module docstring). Subclasses say
     what is cached per frame (:meth:`frame_state`) and how a window of it becomes a pose (:meth:`pose`)."""
+
+    #: A frame's slot of ``state`` depends on that frame alone (so :class:`FrameStep` exists).
+    frame_graph = True
 
     def __init__(self, window: int, state_shape: tuple[int, ...]) -> None:
         super().__init__()
@@ -94,6 +101,43 @@ class JLMStep(StreamStep):
         return m.regress(x)[:, -1]
 
 
+class BandedJLMStep(nn.Module):
+    """AvatarJLM with ``temporal_band`` k: ``state`` (num_blocks, k - 1, 45, D), each temporal layer's inputs
+    of the last k - 1 frames (newest last), ``count`` the filled slots (up to k - 1; the empty ones are
+    hidden). The new frame goes through every layer once, attending to its slots, as
+    ``AvatarJLM.encode_banded`` does with a past. No frame graph: a frame's slots need the frames before
+    it. ``window`` is the receptive field (what ``prime`` needs)."""
+
+    frame_graph = False
+
+    def __init__(self, model: AvatarJLM, window: int) -> None:
+        super().__init__()
+        c = model.config
+        self.model, self.window, self.slots = model, int(window), c.temporal_band - 1
+        self.state_shape = (c.num_blocks, self.slots, NUM_TOKENS, c.token_dim)
+
+    def forward(
+        self, observation: torch.Tensor, state: torch.Tensor, count: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        m, c = self.model, self.model.config
+        enc = m.motion_net.transformer
+        x = m.frame_tokens(observation[None])[0]  # (1, 1, 45, D)
+        filled = torch.arange(self.slots + 1, device=state.device) >= self.slots - count  # the frame too
+        levels = []
+        for i in range(c.num_blocks):
+            if i > 0 or not c.temporal_after_first_spatial:
+                x = enc.spatial(i, x, x[:, :, -1])
+            keys = torch.cat([state[i][None], x], dim=1)  # (1, k, 45, D)
+            levels.append(keys[0, 1:])
+            bias = band_bias(m.motion_net.temporal_bias[i], 1, self.slots + 1)
+            bias = torch.where(filled, bias, HIDDEN)
+            x = enc.temporal(i, keys, keys[:, :, -1], key_bias=bias, queries=1)
+        return m.regress(x)[:, -1], torch.stack(levels), torch.clamp(count + 1, max=self.slots)
+
+    def initial_state(self) -> tuple[torch.Tensor, torch.Tensor]:
+        return torch.zeros(self.state_shape), torch.zeros(1, dtype=torch.int64)
+
+
 class AvatarPoserStep(StreamStep):
     """AvatarPoser: the cache is each frame's input embedding; every encoder layer runs on the window."""
 
@@ -113,11 +157,15 @@ class AvatarPoserStep(StreamStep):
         return torch.cat([self.model.stabilizer(h), self.model.joint_rotation_decoder(h)], dim=-1)
 
 
-def stream_step(tracker: Tracker) -> StreamStep:
+def stream_step(tracker: Tracker) -> StreamStep | BandedJLMStep:
     """The :class:`StreamStep` of a built tracker (``jlm:small``, ``avatarposer``), in eval mode."""
     model = getattr(tracker, "model", None)
     if getattr(tracker, "offline", False) or getattr(tracker, "start", "grow") != "grow":
         raise ValueError(f"tracker {tracker.name!r}: only causal, growing-window trackers export")
+    if isinstance(model, AvatarJLM) and model.config.temporal_band > 0:
+        if model.config.temporal_band < 2:
+            raise ValueError(f"tracker {tracker.name!r}: a band of 1 frame has no state to export")
+        return BandedJLMStep(model, tracker.window).eval()
     if isinstance(model, AvatarJLM):
         return JLMStep(model, tracker.window).eval()
     if isinstance(model, AvatarPoser):
@@ -158,7 +206,8 @@ def _onnx(module: nn.Module, example: tuple, inputs: list[str], outputs: list[st
 
 def export_onnx(tracker: Tracker, path: str | Path, opset: int = 18) -> Path:
     """Write ``tracker``'s streaming step to ``path`` (fixed shapes; metadata: tracker, window, state
-    shape, the I/O names) and its :class:`FrameStep` beside it (:func:`frame_graph_path`)."""
+    shape, the I/O names) and, where a frame's slot depends on that frame alone, its :class:`FrameStep`
+    beside it (:func:`frame_graph_path`)."""
     import onnx
 
     step = stream_step(tracker)
@@ -166,7 +215,6 @@ def export_onnx(tracker: Tracker, path: str | Path, opset: int = 18) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     observation = torch.zeros(1, SIGNAL_DIM)
     proto = _onnx(step, (observation, *step.initial_state()), list(INPUTS), list(OUTPUTS), opset)
-    frame = _onnx(FrameStep(step), (observation,), ["observation"], ["frame_state"], opset)
     meta = {
         "tracker": tracker.name,
         "fingerprint": tracker.fingerprint,
@@ -174,12 +222,16 @@ def export_onnx(tracker: Tracker, path: str | Path, opset: int = 18) -> Path:
         "state_shape": json.dumps(list(step.state_shape)),
         "inputs": ",".join(INPUTS),
         "outputs": ",".join(OUTPUTS),
-        "frame_graph": frame_graph_path(path).name,
+        "frame_graph": frame_graph_path(path).name if step.frame_graph else "",
         "doc": "one streamed frame: observation (1, 54) -> pose (1, 132); feed next_state/next_count back; "
         "start from zeros (docs/live.md)",
     }
     onnx.helper.set_model_props(proto, meta)
-    onnx.helper.set_model_props(frame, dict(meta, doc="one frame's slot of state, without its pose"))
     onnx.save(proto, str(path))
-    onnx.save(frame, str(frame_graph_path(path)))
+    if step.frame_graph:
+        frame = _onnx(FrameStep(step), (observation,), ["observation"], ["frame_state"], opset)
+        onnx.helper.set_model_props(frame, dict(meta, doc="one frame's slot of state, without its pose"))
+        onnx.save(frame, str(frame_graph_path(path)))
+    else:  # no stale frame graph of an earlier export beside this one
+        frame_graph_path(path).unlink(missing_ok=True)
     return path

@@ -103,3 +103,33 @@ def test_avatarposer_exports_too(tmp_path, clip):
 def test_unsupported_trackers_are_refused(tmp_path):
     with pytest.raises(ValueError, match="no ONNX streaming step"):
         export_onnx(make_tracker("tpose"), tmp_path / "t.onnx")
+
+
+def test_a_banded_jlm_exports_its_layer_inputs_as_state(tmp_path, clip):
+    """``temporal_band`` models: state (blocks, k - 1, 45, D), no frame graph (a frame's slots need the
+    frames before it), the same poses as PyTorch past the receptive field; ``prime`` runs full steps."""
+    import torch
+
+    from policies.jlm import REGISTRATION as JLM
+    from policies.jlm import JLMTracker
+
+    torch.manual_seed(3)
+    model = JLM.build_model("small", temporal_band=6, window=16).eval()
+    with torch.no_grad():
+        model.motion_net.temporal_bias.normal_()
+    torch_tracker = JLMTracker(model, name="jlm:small")
+    (tmp_path / "banded.frame.onnx").write_bytes(b"stale")  # an earlier export's frame graph
+    out = export_onnx(torch_tracker, tmp_path / "banded.onnx")
+    assert not (tmp_path / "banded.frame.onnx").exists()
+    ins = {
+        i.name: [d.dim_value for d in i.type.tensor_type.shape.dim] for i in onnx.load(str(out)).graph.input
+    }
+    assert ins["state"] == [2, 5, 45, model.config.token_dim]
+    tracker = OnnxTracker(out)
+    assert tracker.frame_session is None and tracker.window == 11
+    signals = clip_signals(clip)[:40]
+    ours = np.stack([tracker.act(f) for f in signals])
+    assert np.abs(ours - torch_tracker.predict(signals)).max() < TOLERANCE
+    tracker.reset()
+    tracker.prime(signals[:20])
+    assert np.abs(tracker.act(signals[20]) - ours[20]).max() < 1e-5
