@@ -8,6 +8,8 @@ quaternions scalar-first. Gram-Schmidt and quaternion maps come from ``roma``.
 
 from __future__ import annotations
 
+import functools
+
 import roma
 import torch
 
@@ -36,19 +38,55 @@ def quat_to_matrix(q: torch.Tensor) -> torch.Tensor:
     return roma.unitquat_to_rotmat(torch.cat([q[..., 1:], q[..., :1]], dim=-1))
 
 
+@functools.lru_cache(maxsize=8)
+def fk_levels(parents: tuple[int, ...]) -> tuple[tuple[tuple[int, ...], tuple[int, ...]], ...]:
+    """The joints of a tree by depth below the root: per level (its joints, the place of each one's parent
+    in the level above). Parents must come before their children (as in SMPL's order)."""
+    depth, levels = [0] * len(parents), [[0]]
+    for j in range(1, len(parents)):
+        if not 0 <= parents[j] < j:
+            raise ValueError(f"forward_kinematics: joint {j}'s parent {parents[j]} must come before it")
+        depth[j] = depth[parents[j]] + 1
+        if depth[j] == len(levels):
+            levels.append([])
+        levels[depth[j]].append(j)
+    return tuple(
+        (tuple(joints), tuple(levels[d - 1].index(parents[j]) for j in joints))
+        for d, joints in enumerate(levels)
+        if d > 0
+    )
+
+
 def forward_kinematics(
     local: torch.Tensor,
     root_translation: torch.Tensor | None,
     offsets: torch.Tensor,
     parents: tuple[int, ...] = PARENTS,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Differentiable twin of :func:`jlm_env.skeleton.forward_kinematics` (same arguments and returns)."""
+    """Differentiable twin of :func:`jlm_env.skeleton.forward_kinematics` (same arguments and returns). The
+    joints of one depth go together (7 levels for SMPL's 22 joints, not 21 steps: a streamed frame's FK
+    is a few dozen small tensor operations, not a hundred)."""
     offsets = offsets.to(local)
-    globs = [local[..., 0, :, :]]
-    zero = torch.zeros(local.shape[:-3] + (3,), dtype=local.dtype, device=local.device)
-    positions = [zero if root_translation is None else root_translation.to(local)]
-    for j in range(1, local.shape[-3]):
-        p = parents[j]
-        globs.append(globs[p] @ local[..., j, :, :])
-        positions.append(positions[p] + (globs[p] @ offsets[..., j, :, None])[..., 0])
-    return torch.stack(positions, dim=-2), torch.stack(globs, dim=-3)
+    glob = local[..., :1, :, :]
+    zero = torch.zeros(local.shape[:-3] + (1, 3), dtype=local.dtype, device=local.device)
+    pos = zero if root_translation is None else root_translation.to(local)[..., None, :]
+    globs, positions = [glob], [pos]
+    levels, inverse = _level_indices(tuple(parents), local.device)
+    for j, up in levels:
+        parent_glob = glob.index_select(-3, up)
+        glob = parent_glob @ local.index_select(-3, j)
+        pos = pos.index_select(-2, up) + (parent_glob @ offsets.index_select(-2, j)[..., None])[..., 0]
+        globs.append(glob)
+        positions.append(pos)
+    return torch.cat(positions, -2).index_select(-2, inverse), torch.cat(globs, -3).index_select(-3, inverse)
+
+
+@functools.lru_cache(maxsize=16)
+def _level_indices(
+    parents: tuple[int, ...], device: torch.device
+) -> tuple[list[tuple[torch.Tensor, torch.Tensor]], torch.Tensor]:
+    """:func:`fk_levels` as index tensors on ``device``, and the permutation back to joint order."""
+    levels = fk_levels(parents)
+    order = [0] + [j for joints, _ in levels for j in joints]
+    as_index = lambda v: torch.tensor(v, dtype=torch.long, device=device)  # noqa: E731
+    return [(as_index(j), as_index(up)) for j, up in levels], torch.argsort(as_index(order))

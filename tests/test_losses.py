@@ -166,3 +166,29 @@ def test_rotation_terms_are_off_in_the_released_loss_and_on_as_options(batch) ->
     assert terms["global_rotation"].item() > 0 and terms["rotation_continuity"].item() > 0
     _, on_gt = REGISTRATION.loss(_gt_outputs(batch), t, config=cfg)
     assert on_gt["global_rotation"].item() < 1e-6 and on_gt["rotation_continuity"].item() < 1e-6
+
+
+def test_torch_fk_by_depth_equals_the_numpy_fk_joint_by_joint() -> None:
+    """``policies.geometry.forward_kinematics`` goes a tree level at a time; the core's numpy FK goes joint
+    by joint. Same positions and rotations, any lead shape and root, and gradients reach every joint."""
+    from jlm_env.skeleton import PARENTS, Skeleton, forward_kinematics
+    from policies import geometry
+
+    torch.manual_seed(0)
+    d6 = torch.randn(3, 5, 22, 6, dtype=torch.float64, requires_grad=True)
+    local = geometry.rot6d_to_matrix(d6)
+    offsets = torch.from_numpy(Skeleton.smpl("neutral").offsets)
+    root = torch.randn(3, 5, 3, dtype=torch.float64)
+    pos, glob = geometry.forward_kinematics(local, root, offsets)
+    ref_pos, ref_glob = forward_kinematics(local.detach().numpy(), root.numpy(), offsets.numpy())
+    np.testing.assert_allclose(pos.detach().numpy(), ref_pos, atol=1e-12)
+    np.testing.assert_allclose(glob.detach().numpy(), ref_glob, atol=1e-12)
+    pos[..., 21, :].sum().backward()  # the right wrist hangs from joints 0, 3, 6, 9, 14, 17, 19, 21
+    moved = d6.grad.abs().sum(dim=(0, 1, 3)) > 0
+    chain, j = set(), 21
+    while j >= 0:
+        chain.add(j)
+        j = PARENTS[j]
+    assert set(np.flatnonzero(moved.numpy())) == chain - {21}  # a joint's own rotation does not move it
+    with pytest.raises(ValueError, match="must come before"):
+        geometry.fk_levels((-1, 2, 0))
