@@ -70,23 +70,24 @@ def forward_kinematics(
     glob = local[..., :1, :, :]
     zero = torch.zeros(local.shape[:-3] + (1, 3), dtype=local.dtype, device=local.device)
     pos = zero if root_translation is None else root_translation.to(local)[..., None, :]
-    globs, positions = [glob], [pos]
-    levels, inverse = _level_indices(tuple(parents), local.device)
-    for j, up in levels:
-        parent_glob = glob.index_select(-3, up)
-        glob = parent_glob @ local.index_select(-3, j)
-        pos = pos.index_select(-2, up) + (parent_glob @ offsets.index_select(-2, j)[..., None])[..., 0]
+    globs, positions, order = [glob], [pos], [0]
+    for joints, up in fk_levels(tuple(parents)):
+        parent_glob, parent_pos = _take(glob, up, -3), _take(pos, up, -2)
+        glob = parent_glob @ _take(local, joints, -3)
+        pos = parent_pos + (parent_glob @ _take(offsets, joints, -2)[..., None])[..., 0]
         globs.append(glob)
         positions.append(pos)
-    return torch.cat(positions, -2).index_select(-2, inverse), torch.cat(globs, -3).index_select(-3, inverse)
+        order.extend(joints)
+    pos, glob = torch.cat(positions, -2), torch.cat(globs, -3)
+    if order != sorted(order):  # levels not in joint order: put the joints back
+        back = tuple(sorted(range(len(order)), key=order.__getitem__))
+        pos, glob = _take(pos, back, -2), _take(glob, back, -3)
+    return pos, glob
 
 
-@functools.lru_cache(maxsize=16)
-def _level_indices(
-    parents: tuple[int, ...], device: torch.device
-) -> tuple[list[tuple[torch.Tensor, torch.Tensor]], torch.Tensor]:
-    """:func:`fk_levels` as index tensors on ``device``, and the permutation back to joint order."""
-    levels = fk_levels(parents)
-    order = [0] + [j for joints, _ in levels for j in joints]
-    as_index = lambda v: torch.tensor(v, dtype=torch.long, device=device)  # noqa: E731
-    return [(as_index(j), as_index(up)) for j, up in levels], torch.argsort(as_index(order))
+def _take(x: torch.Tensor, index: tuple[int, ...], dim: int) -> torch.Tensor:
+    """``x`` at these places along ``dim``: a slice when they are consecutive (SMPL's levels mostly are),
+    else an index made here (no tensor kept between calls, so tracing for export stays clean)."""
+    if list(index) == list(range(index[0], index[0] + len(index))):
+        return x.narrow(dim, index[0], len(index))
+    return x.index_select(dim, torch.tensor(index, dtype=torch.long, device=x.device))

@@ -129,6 +129,7 @@ def test_a_banded_jlm_exports_its_layer_inputs_as_state(tmp_path, clip):
     assert tracker.frame_session is None and tracker.window == 11
     signals = clip_signals(clip)[:40]
     ours = np.stack([tracker.act(f) for f in signals])
+    # (the PyTorch tracker still runs after the export traced it: nothing fake left behind)
     assert np.abs(ours - torch_tracker.predict(signals)).max() < TOLERANCE
     tracker.reset()
     tracker.prime(signals[:20])
