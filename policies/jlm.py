@@ -305,6 +305,13 @@ class AvatarJLM(nn.Module):
             rest_pose_init(self.joint_regressor.regressor[-1])
             rest_pose_init(self.motion_net.param_regressor[-1])
 
+    @property
+    def context_frames(self) -> int:
+        """How many frames a streamed output sees: the window, or with ``temporal_band`` the banded layers'
+        receptive field (num_blocks x (k - 1) + 1; ``window`` is then only the training crop)."""
+        c = self.config
+        return c.num_blocks * (c.temporal_band - 1) + 1 if c.temporal_band > 0 else c.window
+
     def set_fk_offsets(self, offsets: np.ndarray) -> None:
         """Run stage 1's FK on these (22, 3) rest offsets (a body model's skeleton, as the released model
         uses the body model it is given) instead of the configured table body."""
@@ -453,15 +460,12 @@ class JLMTracker(ModelTracker):
         if not isinstance(model, AvatarJLM):
             raise TypeError(f"JLMTracker needs an AvatarJLM model, got {type(model).__name__}")
         c = model.config
-        if c.temporal_band > 0:  # the context is the receptive field of the banded layers
-            field = c.num_blocks * (c.temporal_band - 1) + 1
-            if window not in (None, field):
-                raise ValueError(
-                    f"JLMTracker: a banded model (temporal_band={c.temporal_band}) sees the last {field} "
-                    f"frames; its window cannot be set (got {window})"
-                )
-            window = field
-        window = c.window if window is None else window
+        if c.temporal_band > 0 and window not in (None, model.context_frames):
+            raise ValueError(
+                f"JLMTracker: a banded model (temporal_band={c.temporal_band}) sees the last "
+                f"{model.context_frames} frames; its window cannot be set (got {window})"
+            )
+        window = model.context_frames if window is None else window
         if start != "grow":
             raise ValueError(
                 "JLMTracker: AvatarJLM takes windows of any length; only start='grow' is supported"

@@ -89,9 +89,10 @@ class LearnedTracker(TrackerRegistration):
     def tracker_for(
         self, model: nn.Module, spec: str, weights_digest: str = "", **kwargs: Any
     ) -> ModelTracker:
-        """The streaming tracker around ``model`` (the model's own window unless given); ``weights_digest``
-        names the weight file it came from (:func:`file_digest`) in the tracker's fingerprint."""
-        kwargs.setdefault("window", model.config.window)
+        """The streaming tracker around ``model`` (the model's own window unless given: its
+        ``context_frames`` where it has one, else its configuration's ``window``); ``weights_digest`` names
+        the weight file it came from (:func:`file_digest`) in the tracker's fingerprint."""
+        kwargs.setdefault("window", getattr(model, "context_frames", model.config.window))
         kwargs.setdefault("start", getattr(model, "window_start", "grow"))
         tracker = self.tracker(model, name=spec, **kwargs)
         tracker.weights_digest = weights_digest

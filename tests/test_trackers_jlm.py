@@ -307,6 +307,7 @@ def test_banded_streaming_equals_predict_prime_batch_and_forward(first_spatial_c
     assert np.allclose(rows[:, 1], predicted[7:27], atol=1e-5)
     with pytest.raises(ValueError, match="banded"):
         JLMTracker(model, window=21)
+    assert JLM.tracker_for(model, "jlm:small").window == model.context_frames == 9  # not the crop, 12
 
 
 def test_banded_frames_never_see_the_future_or_beyond_the_field() -> None:
