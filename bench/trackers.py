@@ -10,7 +10,11 @@ thread; jlm:paper <= 150 ms/frame on 2 threads with bf16 and within 5 mm of its 
 
 It also times a stock ``nn.TransformerEncoderLayer`` of jlm:paper's size (width 512, 8 heads, feed-forward
 2048, over 45 x 41 tokens) in fp32, under bf16 autocast and with its weights cast to bf16 once, on the same
-machine in the same run: the bf16/fp32 speed-up this CPU offers, beside the one jlm:paper gets.
+machine in the same run: the bf16/fp32 speed-up this CPU offers, beside the one jlm:paper gets. Since this
+machine kind's speed drifts by up to 1.45x between minutes, ``paper_vs_plain/threadsN`` also measures the
+two side by side: rounds of one jlm:paper frame in fp32, one in bf16 and the stock layer in its three
+modes, one after another, the ratios taken within each round, then their median; with ``stock_layers_x12``,
+what twelve stock bf16 layers (jlm:paper runs twelve per frame) cost in the same rounds.
 
 ``python -m bench trackers``; ``JLM_BENCH_TRACKERS=jlm:small,jlm:paper`` restricts the set (``none``: only the
 plain layer) and writes ``bench/results/trackers-<set>.json`` instead of ``trackers.json``.
@@ -121,6 +125,42 @@ def plain_layer(threads: int, repeats: int = 5) -> dict[str, float]:
     }
 
 
+def paper_vs_plain(threads: int, s: np.ndarray, rounds: int = 8) -> dict[str, float]:
+    """jlm:paper streaming and the stock layer interleaved (module docstring): medians over ``rounds``."""
+    torch.set_num_threads(threads)
+    trackers = {d: make("jlm:paper", bf16=d == "bf16")[0] for d in ("fp32", "bf16")}
+    start = trackers["fp32"].window
+    for t in trackers.values():
+        t.reset()
+        t.prime(s[:start])
+        t.act(s[start])  # warm-up
+    layer = plain_layer(threads, repeats=1)  # warm-up
+    rows = []
+    for r in range(rounds):
+        frame = s[start + 1 + r]
+        row = {}
+        for d, t in trackers.items():
+            t0 = time.perf_counter()
+            t.act(frame)
+            row[f"paper_{d}_ms"] = (time.perf_counter() - t0) * 1e3
+        layer = plain_layer(threads, repeats=1)
+        row.update({k: layer[k] for k in ("fp32_ms", "bf16_autocast_ms", "bf16_weights_ms")})
+        rows.append(row)
+    med = {k: statistics.median(row[k] for row in rows) for k in rows[0]}
+    ours = [row["paper_fp32_ms"] / row["paper_bf16_ms"] for row in rows]
+    share = [o / (row["fp32_ms"] / row["bf16_autocast_ms"]) for o, row in zip(ours, rows, strict=True)]
+    return {
+        "rounds": rounds,
+        **{k: round(v, 3) for k, v in med.items()},
+        "stock_layers_x12_bf16_weights_ms": round(12 * med["bf16_weights_ms"], 1),
+        "jlm_paper_speedup_median": round(statistics.median(ours), 2),
+        "share_of_autocast_speedup_median": round(statistics.median(share), 2),
+        "share_min": round(min(share), 2),
+        "share_max": round(max(share), 2),
+        "load_average_1min": round(os.getloadavg()[0], 2),
+    }
+
+
 def main() -> None:
     chosen = os.environ.get("JLM_BENCH_TRACKERS")
     specs = [] if chosen == "none" else chosen.split(",") if chosen else list(FRAMES)
@@ -179,6 +219,10 @@ def main() -> None:
             layer["jlm_paper_speedup"] = round(ours, 2)
             layer["jlm_paper_share_of_autocast_speedup"] = round(ours / layer["speedup_autocast"], 2)
         print("plain layer", threads, layer, flush=True)
+    if "jlm:paper" in specs:
+        for threads in (1, 2):
+            results[f"paper_vs_plain/threads{threads}"] = side = paper_vs_plain(threads, s)
+            print("side by side", threads, side, flush=True)
     # a restricted set goes to its own file: the full run's results stay as they were
     write_result(
         "trackers" if not chosen else "trackers-" + chosen.replace(":", "_").replace(",", "+"), results
