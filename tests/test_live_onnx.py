@@ -48,8 +48,9 @@ def test_export_command_and_equality_over_a_clip(jlm_export, clip, capsys):
     # reset starts a new stream: the same numbers again
     tracker.reset()
     assert np.array_equal(np.stack([tracker.act(f) for f in signals[:30]]), ours[:30])
-    # frames pushed through the frame graph (no pose) leave the stream where act would have
-    assert tracker.frame_session is not None
+    # frames pushed through the frame graph (no pose; full steps for a banded model, which has none)
+    # leave the stream where act would have
+    assert (tracker.frame_session is None) == (make_tracker("jlm").model.config.temporal_band > 0)
     for start, stop in ((0, 10), (0, 60), (30, 90)):
         tracker.reset()
         if start:
@@ -65,9 +66,11 @@ def test_the_graph_names_its_state(jlm_export):
     model = onnx.load(str(out))
     ins = {i.name: [d.dim_value for d in i.type.tensor_type.shape.dim] for i in model.graph.input}
     outs = {o.name: [d.dim_value for d in o.type.tensor_type.shape.dim] for o in model.graph.output}
-    window = make_tracker("jlm").window  # the shipped weights' own (their config says)
-    assert ins == {"observation": [1, 54], "state": [window, 45, 32], "count": [1]}
-    assert outs == {"pose": [1, 132], "next_state": [window, 45, 32], "next_count": [1]}
+    shipped = make_tracker("jlm")  # the shipped weights' own window and cache (their config says)
+    window, c = shipped.window, shipped.model.config
+    state = [c.num_blocks, c.temporal_band - 1, 45, 32] if c.temporal_band else [window, 45, 32]
+    assert ins == {"observation": [1, 54], "state": state, "count": [1]}
+    assert outs == {"pose": [1, 132], "next_state": state, "next_count": [1]}
     meta = {p.key: p.value for p in model.metadata_props}
     assert meta["tracker"] == "jlm:small" and meta["window"] == str(window)
 
@@ -78,6 +81,11 @@ def test_a_graph_without_its_frame_graph_still_streams(jlm_export, clip, tmp_pat
     out, _ = jlm_export
     if not out.exists():
         pytest.skip("the export test did not run")
+    if OnnxTracker(out).frame_session is None:  # the shipped jlm is banded: a windowed small one instead
+        from policies.jlm import REGISTRATION as JLM
+
+        windowed = JLM.tracker_for(JLM.build_model("small").eval(), "jlm:small")
+        out = export_onnx(windowed, tmp_path / "windowed.onnx")
     model = onnx.load(str(out))
     keep = [p for p in model.metadata_props if p.key != "frame_graph"]
     del model.metadata_props[:]
