@@ -229,7 +229,7 @@ def export_onnx(tracker: Tracker, path: str | Path, opset: int = 18) -> Path:
     onnx.helper.set_model_props(proto, meta)
     onnx.save(proto, str(path))
     if step.frame_graph:
-        frame = _onnx(FrameStep(step), (observation,), ["observation"], ["frame_state"], opset)
+        frame = _onnx(FrameStep(step).eval(), (observation,), ["observation"], ["frame_state"], opset)
         onnx.helper.set_model_props(frame, dict(meta, doc="one frame's slot of state, without its pose"))
         onnx.save(frame, str(frame_graph_path(path)))
     else:  # no stale frame graph of an earlier export beside this one
