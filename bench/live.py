@@ -29,6 +29,7 @@ Everything talks to 127.0.0.1; every stream is a bounded clip with timeouts. ``p
 from __future__ import annotations
 
 import asyncio
+import gc
 import json
 import os
 import statistics
@@ -150,6 +151,10 @@ def main() -> None:
             "onnxruntime": per_frame_ms(OnnxTracker(onnx_path), signals),
             "pytorch_batch4": per_batch_ms(make_tracker("jlm"), signals),
         }
+        # the measuring client too: its full collections over torch's and the export's objects stopped
+        # all four streams for up to 256 ms, whose frames then came in a burst (docs/live.md, "Pauses")
+        gc.collect()
+        gc.freeze()
         trackers = {
             "pytorch": ["--tracker", "jlm"],
             "onnxruntime": ["--tracker", "policies.onnx_tracker:OnnxTracker", "--weights", str(onnx_path)],

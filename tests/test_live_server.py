@@ -159,6 +159,10 @@ def test_stream_command_against_serve_command_equals_predict(tmp_path, capsys):
         code = main(
             ["stream", str(path), "--url", url, "--convention", "openxr", "--check", "--out", str(out)]
         )
+        stats_url = url.replace("ws://", "http://").replace("/ws", "/stats")
+        with urllib.request.urlopen(stats_url, timeout=10) as r:
+            stats = json.loads(r.read())
+    assert stats["gc_frozen_objects"] > 10_000  # the startup heap (torch, the model) is out of the GC's walk
     report = json.loads(out.read_text())
     assert code == 0, report
     assert report["sent"] == report["bodies"] == 91 and report["errors"] == 0

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import gc
 import json
 import os
 from pathlib import Path
@@ -31,6 +32,14 @@ def _threads(n: int) -> None:
             os.environ[var] = str(n)
 
 
+def freeze_startup_heap() -> None:
+    """Put everything allocated so far (torch, the tracker's model) out of the cyclic garbage collector's
+    reach. Its full collections then walk only what serving allocates: with torch loaded they walked about
+    300,000 objects and stopped the whole process for 65 to 90 ms, mid-stream (docs/live.md, "Pauses")."""
+    gc.collect()
+    gc.freeze()
+
+
 def _cmd_serve(args: argparse.Namespace) -> int:
     _live_extra()
     _threads(args.threads)
@@ -52,6 +61,7 @@ def _cmd_serve(args: argparse.Namespace) -> int:
         busy_poll=args.busy_poll,
     )
     server = LiveServer(tracker, config)
+    freeze_startup_heap()
 
     def ready(s: LiveServer) -> None:
         if args.host not in ("127.0.0.1", "localhost", "::1"):

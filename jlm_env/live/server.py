@@ -24,6 +24,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import copy
+import gc
 import itertools
 import json
 import logging
@@ -468,6 +469,7 @@ class LiveServer:
         machine it is the figure that says what the server itself costs."""
         doc: dict[str, Any] = dict(self.stats, open_sessions=len(self.sessions))
         doc["process_cpu_s"] = round(time.process_time(), 3)  # all its threads: I/O and scheduling too
+        doc["gc_frozen_objects"] = gc.get_freeze_count()  # jlm-env serve freezes its startup heap
         if self._work_ms:
             times = np.array(self._work_ms)
             for k, name in enumerate(("wall", "cpu")):
