@@ -22,7 +22,12 @@ def run_export(args: argparse.Namespace) -> int:
     except ValueError as err:
         print(f"jlm-env export: {err}", file=sys.stderr)
         return 2
-    report = {"tracker": tracker.name, "onnx": str(path), "frame_graph": str(frame_graph_path(path))}
+    frame = frame_graph_path(path)  # none for a banded jlm (its frames' slots need the frames before)
+    report = {
+        "tracker": tracker.name,
+        "onnx": str(path),
+        "frame_graph": str(frame) if frame.is_file() else None,
+    }
     report["bytes"] = path.stat().st_size
     if args.check:
         from jlm_env.live.client import load_clip

@@ -40,6 +40,7 @@ def test_export_command_and_equality_over_a_clip(jlm_export, clip, capsys):
     text = capsys.readouterr().out
     report = json.loads(text[text.rindex("\n{") :])
     assert report["check_frames"] == 120 and report["max_abs_pose_diff"] < TOLERANCE, report
+    assert (report["frame_graph"] is None) == (make_tracker("jlm").model.config.temporal_band > 0)
     # and on its own: onnxruntime frame by frame against PyTorch's predict
     tracker = OnnxTracker(out)
     signals = clip_signals(clip)
