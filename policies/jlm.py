@@ -13,7 +13,10 @@ Read top to bottom:
 6. streaming (:class:`JLMTracker`): parts 1-3 once per arriving frame, cached for the last ``window``
    frames; each output runs the rest of the encoder on the cached window and the head for the output frame
    only. ``predict`` does the same work batched, with the same numbers as ``act`` frame by frame (a test);
-   ``act_batch`` steps several streams sharing the model at once (a live server's sessions);
+   ``act_batch`` steps several streams sharing the model at once (a live server's sessions). With
+   ``temporal_band`` (causal banded attention, :func:`band_bias`) nothing depends on a frame's place in a
+   window, so every layer of a frame runs once, when it arrives (:meth:`AvatarJLM.encode_banded`), and the
+   cache is each temporal layer's input of the last k - 1 frames;
 7. the registration: configurations, loss, tracker and shipped weights, read by training and evaluation.
 
 Configurations (:data:`CONFIGS`, named in the registration): ``paper`` is the released network exactly
@@ -444,8 +447,10 @@ class AvatarJLM(nn.Module):
 
 class JLMTracker(ModelTracker):
     """Causal sliding-window AvatarJLM tracker with a per-frame cache (window: the model's own unless given,
-    41 for ``paper``, 21 for ``small``; growing windows at the start as the released evaluation does). Keyword
-    arguments as :class:`~policies.base.ModelTracker` (``bf16=True`` runs the encoder under bf16 autocast)."""
+    41 for ``paper``, 21 for ``small``; growing windows at the start as the released evaluation does; a
+    banded model's is its receptive field, ``AvatarJLM.context_frames``, and its cache the layer inputs).
+    Keyword arguments as :class:`~policies.base.ModelTracker` (``bf16=True``: the encoder under bf16
+    autocast)."""
 
     def __init__(
         self,
