@@ -407,22 +407,23 @@ class AvatarJLM(nn.Module):
         self, tokens: torch.Tensor, past: Sequence[torch.Tensor] | None = None
     ) -> tuple[torch.Tensor, list[torch.Tensor]]:
         """``temporal_band`` configurations: (B, n, 45, D) tokens of n consecutive frames -> their features
-        (B, n, 45, D), and each temporal layer's input for these frames (``num_blocks`` x (B, n, 45, D)).
-        ``past``: the frames before them, as those layer inputs of an earlier call (any number of frames;
-        the last k - 1 are used), or None at a sequence's start. Training (the whole window, no past),
-        streaming (one frame and its past) and ``predict`` (chunks of a clip) are this one computation."""
+        (B, n, 45, D), and each temporal layer's keys (``num_blocks`` x (B, m + n, 45, D)): its input for
+        these frames after that of the last m <= k - 1 frames of ``past``. ``past``: the frames before
+        them, as those keys of an earlier call (any number of frames; the last k - 1 are used), or None at
+        a sequence's start. Training (the whole window, no past), streaming (one frame and its past) and
+        ``predict`` (chunks of a clip) are this one computation."""
         c, enc = self.config, self.motion_net.transformer
         n, k = tokens.shape[1], c.temporal_band
-        x, inputs = tokens, []
+        x, keys = tokens, []
         for i in range(c.num_blocks):
             if i > 0 or not c.temporal_after_first_spatial:
                 x = enc.spatial(i, x, x[:, :, -1])
-            inputs.append(x)
             if past is not None and k > 1:
                 x = torch.cat([past[i][:, -(k - 1) :], x], dim=1)
+            keys.append(x)
             bias = band_bias(self.motion_net.temporal_bias[i], n, x.shape[1])
             x = enc.temporal(i, x, x[:, :, -1], key_bias=bias, queries=n)
-        return x, inputs
+        return x, keys
 
     def regress(self, features: torch.Tensor) -> torch.Tensor:
         """(..., 45, D) -> (..., 132) pose of each frame."""
@@ -516,10 +517,9 @@ class JLMTracker(ModelTracker):
         """Banded models: (B, n, 45, D) tokens of the next n frames of B streams and their past -> (B, n,
         132) float32 poses and the new past (the last k - 1 layer inputs; see ``AvatarJLM.encode_banded``)."""
         with autocast(self.device, self.bf16):
-            features, inputs = self._encoder.encode_banded(tokens, past)
+            features, keys = self._encoder.encode_banded(tokens, past)  # keys: the past's tail, then these
         keep = self.model.config.temporal_band - 1
-        joined = inputs if past is None else [torch.cat(p, dim=1) for p in zip(past, inputs, strict=True)]
-        new_past = [x[:, max(0, x.shape[1] - keep) :] for x in joined]
+        new_past = [x[:, max(0, x.shape[1] - keep) :] for x in keys]
         return self.model.regress(features.float()).float().cpu(), new_past
 
     def prime(self, history: np.ndarray) -> None:
