@@ -16,7 +16,7 @@ Read top to bottom:
    ``act_batch`` steps several streams sharing the model at once (a live server's sessions). With
    ``temporal_band`` (causal banded attention, :func:`band_bias`) nothing depends on a frame's place in a
    window, so every layer of a frame runs once, when it arrives (:meth:`AvatarJLM.encode_banded`), and the
-   cache is each temporal layer's input of the last k - 1 frames;
+   cache is each temporal layer's keys and values of the last k - 1 frames;
 7. the registration: configurations, loss, tracker and shipped weights, read by training and evaluation.
 
 Configurations (:data:`CONFIGS`, named in the registration): ``paper`` is the released network exactly
@@ -52,7 +52,7 @@ from jlm_env.skeleton import HEAD, NUM_JOINTS, PARENTS, TRACKED, Skeleton
 from jlm_env.trackers import check_observation, check_signals
 from policies import geometry
 from policies.base import ModelTracker, autocast, bf16_weight_twin, full_precision
-from policies.layers import encoder_layer_forward
+from policies.layers import encoder_layer_cached, encoder_layer_forward
 from policies.losses import JLMLossWeights, Targets, jlm_loss
 from policies.registration import LearnedTracker
 
@@ -244,6 +244,18 @@ class AlternatingEncoder(nn.Module):
         y = y.reshape(B, N - 1, -1, D).permute(0, 2, 1, 3)
         return torch.cat([y, ref[:, -y.shape[1] :, None]], dim=2)
 
+    def temporal_cached(
+        self, i: int, x: torch.Tensor, past: torch.Tensor | None, key_bias: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Temporal layer i for the newest n frames, the keys and values of the frames before them cached
+        (``policies.layers.encoder_layer_cached``): (B, n, 45, D) and ``past`` (m, 2, B * 44, D) or None
+        -> (B, n, 45, D), the input token reset to x's, and the keys and values (m + n, 2, B * 44, D)."""
+        B, n, N, D = x.shape
+        seq = x[:, :, :-1].permute(1, 0, 2, 3).reshape(n, B * (N - 1), D)  # time-major
+        y, kv = encoder_layer_cached(self.TTB[i].layers[0], seq, past, key_bias)
+        y = y.reshape(n, B, N - 1, D).permute(1, 0, 2, 3)
+        return torch.cat([y, x[:, :, -1:]], dim=2), kv
+
 
 class MotionNet(nn.Module):
     """Token embeddings, the alternating encoder and the per-frame pose head. (Released: ``motion_net``.)"""
@@ -407,23 +419,23 @@ class AvatarJLM(nn.Module):
         self, tokens: torch.Tensor, past: Sequence[torch.Tensor] | None = None
     ) -> tuple[torch.Tensor, list[torch.Tensor]]:
         """``temporal_band`` configurations: (B, n, 45, D) tokens of n consecutive frames -> their features
-        (B, n, 45, D), and each temporal layer's keys (``num_blocks`` x (B, m + n, 45, D)): its input for
-        these frames after that of the last m <= k - 1 frames of ``past``. ``past``: the frames before
-        them, as those keys of an earlier call (any number of frames; the last k - 1 are used), or None at
-        a sequence's start. Training (the whole window, no past), streaming (one frame and its past) and
-        ``predict`` (chunks of a clip) are this one computation."""
+        (B, n, 45, D), and each temporal layer's keys and values (``num_blocks`` x (m + n, 2, B * 44, D),
+        time-major): those of the last m <= k - 1 frames of ``past``, then these frames'. ``past``: the
+        frames before them, as that output of an earlier call (any number of frames; the last k - 1 are
+        used), or None at a sequence's start. Training (the whole window, no past), streaming (one frame and
+        its past: nothing of the past is computed again) and ``predict`` (chunks of a clip) are this one
+        computation."""
         c, enc = self.config, self.motion_net.transformer
         n, k = tokens.shape[1], c.temporal_band
-        x, keys = tokens, []
+        x, cache = tokens, []
         for i in range(c.num_blocks):
             if i > 0 or not c.temporal_after_first_spatial:
                 x = enc.spatial(i, x, x[:, :, -1])
-            if past is not None and k > 1:
-                x = torch.cat([past[i][:, -(k - 1) :], x], dim=1)
-            keys.append(x)
-            bias = band_bias(self.motion_net.temporal_bias[i], n, x.shape[1])
-            x = enc.temporal(i, x, x[:, :, -1], key_bias=bias, queries=n)
-        return x, keys
+            before = past[i][-(k - 1) :] if past is not None and k > 1 else None
+            keys = n + (0 if before is None else before.shape[0])
+            x, kv = enc.temporal_cached(i, x, before, band_bias(self.motion_net.temporal_bias[i], n, keys))
+            cache.append(kv)
+        return x, cache
 
     def regress(self, features: torch.Tensor) -> torch.Tensor:
         """(..., 45, D) -> (..., 132) pose of each frame."""
@@ -449,9 +461,9 @@ class AvatarJLM(nn.Module):
 class JLMTracker(ModelTracker):
     """Causal sliding-window AvatarJLM tracker with a per-frame cache (window: the model's own unless given,
     41 for ``paper``, 21 for ``small``; growing windows at the start as the released evaluation does; a
-    banded model's is its receptive field, ``AvatarJLM.context_frames``, and its cache the layer inputs).
-    Keyword arguments as :class:`~policies.base.ModelTracker` (``bf16=True``: the encoder under bf16
-    autocast)."""
+    banded model's is its receptive field, ``AvatarJLM.context_frames``, and its cache each temporal
+    layer's keys and values). Keyword arguments as :class:`~policies.base.ModelTracker` (``bf16=True``: the
+    encoder under bf16 autocast)."""
 
     def __init__(
         self,
@@ -483,7 +495,8 @@ class JLMTracker(ModelTracker):
         super().__init__(model, window, name=name, start=start, bf16=bf16, batch_size=batch_size)
         self.frame_chunk = int(frame_chunk)
         self._cache: deque[torch.Tensor] = deque(maxlen=self.window)
-        self._past: list[torch.Tensor] | None = None  # banded: each temporal layer's last k - 1 inputs
+        # banded: each temporal layer's keys and values of the last k - 1 frames, (m, 2, 44, D) time-major
+        self._past: list[torch.Tensor] | None = None
         # The encoder's weights rounded to bf16 once, not by autocast on every frame (same numbers).
         self._encoder = bf16_weight_twin(self.model, "motion_net.transformer") if bf16 else self.model
 
@@ -515,11 +528,12 @@ class JLMTracker(ModelTracker):
         self, tokens: torch.Tensor, past: list[torch.Tensor] | None
     ) -> tuple[torch.Tensor, list[torch.Tensor]]:
         """Banded models: (B, n, 45, D) tokens of the next n frames of B streams and their past -> (B, n,
-        132) float32 poses and the new past (the last k - 1 layer inputs; see ``AvatarJLM.encode_banded``)."""
+        132) float32 poses and the new past (the last k - 1 frames' keys and values of each temporal layer,
+        (m, 2, B * 44, D); see ``AvatarJLM.encode_banded``)."""
         with autocast(self.device, self.bf16):
-            features, keys = self._encoder.encode_banded(tokens, past)  # keys: the past's tail, then these
+            features, cache = self._encoder.encode_banded(tokens, past)  # the past's tail, then these
         keep = self.model.config.temporal_band - 1
-        new_past = [x[:, max(0, x.shape[1] - keep) :] for x in keys]
+        new_past = [kv[max(0, kv.shape[0] - keep) :] for kv in cache]
         return self.model.regress(features.float()).float().cpu(), new_past
 
     def prime(self, history: np.ndarray) -> None:
@@ -594,15 +608,18 @@ class JLMTracker(ModelTracker):
             tokens = self._frame_tokens(torch.from_numpy(np.concatenate(obs)))[:, None]
             by_length: dict[int, list[int]] = {}
             for i, s in enumerate(streams):
-                by_length.setdefault(0 if s._past is None else s._past[0].shape[1], []).append(i)
+                by_length.setdefault(0 if s._past is None else s._past[0].shape[0], []).append(i)
             for length, rows in by_length.items():
                 past = None
-                if length:
-                    past = [torch.cat(level) for level in zip(*(streams[i]._past for i in rows), strict=True)]
+                if length:  # the streams' caches side by side: (m, 2, len(rows) * 44, D)
+                    past = [
+                        torch.cat(level, 2) for level in zip(*(streams[i]._past for i in rows), strict=True)
+                    ]
                 pose, new_past = self._banded_poses(tokens[rows], past)
                 out[rows] = pose[:, -1].numpy()
+                n = NUM_TOKENS - 1
                 for b, i in enumerate(rows):
-                    streams[i]._past = [x[b : b + 1] for x in new_past]
+                    streams[i]._past = [kv[:, :, b * n : (b + 1) * n] for kv in new_past]
         return out
 
     def predict(self, signals: np.ndarray) -> np.ndarray:

@@ -49,6 +49,47 @@ def encoder_layer_forward(
     return layer.norm2(h + layer.dropout2(layer.linear2(layer.dropout(layer.activation(layer.linear1(h))))))
 
 
+def encoder_layer_cached(
+    layer: nn.TransformerEncoderLayer,
+    x: torch.Tensor,
+    past: torch.Tensor | None = None,
+    key_bias: torch.Tensor | None = None,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The post-norm layer of :func:`encoder_layer_forward` over time-major sequences with their keys and
+    values cached: ``x`` (n, N, D) the newest n positions of N sequences, ``past`` (m, 2, N, D) the keys
+    (``[:, 0]``) and values (``[:, 1]``) of the m positions before them (None: none) -> the outputs (n, N,
+    D) at the n positions, each attending to all m + n positions under ``key_bias`` (1, H, n, m + n), and
+    the keys and values of all m + n positions (m + n, 2, N, D), the next call's ``past``. The same numbers
+    as ``encoder_layer_forward`` on the m + n inputs with ``queries=n``, without projecting the past
+    again. Time-major, so that a cache is extended and trimmed along its first dimension, and keys apart
+    from values, so that each is contiguous per position (both as fast as it gets for one query)."""
+    if layer.norm_first:
+        raise ValueError("encoder_layer_cached: only post-norm layers (norm_first=False)")
+    attn = layer.self_attn
+    n, N, D = x.shape
+    H, dh = attn.num_heads, D // attn.num_heads
+    qkv = F.linear(x, attn.in_proj_weight, attn.in_proj_bias)
+    q, kv = qkv[..., :D], qkv[..., D:].view(n, N, 2, D).transpose(1, 2)
+    kv = torch.cat([past.to(kv.dtype), kv]) if past is not None else kv.contiguous()
+    L = kv.shape[0]
+    dropout = attn.dropout if layer.training else 0.0
+    if n == 1 and dropout == 0.0 and not x.is_cuda:
+        # one query per sequence (streaming): products summed over the head dimension beat L batched
+        # 1-row matrix products on CPU
+        k, v = kv.view(L, 2, N, H, dh).unbind(1)
+        logits = (q.view(1, N, H, dh) * k).sum(-1) * dh**-0.5  # (L, N, H)
+        if key_bias is not None:
+            logits = logits + key_bias.reshape(-1, L).T[:, None]
+        a = (torch.softmax(logits, dim=0)[..., None] * v).sum(0).reshape(1, N, D)
+    else:
+        k, v = kv.view(L, 2, N, H, dh).permute(1, 2, 3, 0, 4)  # each (N, H, L, dh)
+        qh = q.reshape(n, N, H, dh).permute(1, 2, 0, 3)
+        a = attention(qh, k, v, dropout, key_bias).permute(2, 0, 1, 3).reshape(n, N, D)
+    h = layer.norm1(x + layer.dropout1(attn.out_proj(a)))
+    out = layer.norm2(h + layer.dropout2(layer.linear2(layer.dropout(layer.activation(layer.linear1(h))))))
+    return out, kv
+
+
 def attention(
     q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, dropout: float, bias: torch.Tensor | None = None
 ) -> torch.Tensor:

@@ -280,6 +280,32 @@ def test_band_bias_is_causal_banded_and_relative() -> None:
     assert torch.equal(band_bias(bias, 2, 5)[0], full[:, 3:])  # the last queries of the same frames
 
 
+def test_the_cached_layer_equals_the_layer_on_the_whole_sequence() -> None:
+    """A key/value cache gives a layer's numbers without projecting the past again: one query (streaming)
+    and several (training, ``predict``), with and without a past, a bias hiding keys included."""
+    from policies.layers import encoder_layer_cached, encoder_layer_forward
+
+    torch.manual_seed(4)
+    layer = torch.nn.TransformerEncoderLayer(16, 2, 24, dropout=0.0, batch_first=True).eval()
+    seq = torch.randn(7, 9, 16)  # 7 sequences of 9 positions
+    bias = torch.randn(1, 2, 9, 9)
+    bias[..., 0] = -1e9  # the first position hidden from every query
+    with torch.no_grad():
+        whole, kv = encoder_layer_cached(layer, seq.transpose(0, 1), None, bias)
+        assert torch.allclose(
+            whole.transpose(0, 1), encoder_layer_forward(layer, seq, key_bias=bias), atol=1e-5
+        )
+        assert kv.shape == (9, 2, 7, 16)
+        for n in (1, 3):  # the last n positions after the first 9 - n, from the cache of those
+            _, past = encoder_layer_cached(layer, seq[:, : 9 - n].transpose(0, 1))
+            out, kv_all = encoder_layer_cached(
+                layer, seq[:, 9 - n :].transpose(0, 1), past, bias[:, :, 9 - n :]
+            )
+            expected = encoder_layer_forward(layer, seq, key_bias=bias[:, :, 9 - n :], queries=n)
+            assert torch.allclose(out.transpose(0, 1), expected, atol=1e-5), n
+            assert torch.allclose(kv_all, kv, atol=1e-6)
+
+
 @pytest.mark.parametrize("first_spatial_cached", [True, False])
 def test_banded_streaming_equals_predict_prime_batch_and_forward(first_spatial_cached: bool) -> None:
     model = banded(temporal_after_first_spatial=first_spatial_cached)
