@@ -7,7 +7,7 @@ import numpy as np
 from jlm_env.live.client import Replay, replay_messages
 from jlm_env.live.conventions import get_convention
 from jlm_env.live.protocol import Frame, parse_message
-from jlm_env.live.session import Session, StreamSettings
+from jlm_env.live.session import Session, StreamSettings, finish_all
 from jlm_env.pipeline import clip_signals
 from jlm_env.pose import rotations_to_pose
 from jlm_env.rotations import Y_UP_TO_Z_UP
@@ -129,3 +129,34 @@ def test_a_never_tracked_hand_hangs_beside_the_body():
     right = seen[:, 42:45] - seen[:, 36:39]
     assert np.allclose(right[:, 2], -0.65, atol=1e-6)  # 65 cm below the head
     assert replies[-1].body is not None and np.isfinite(replies[-1].joints).all()
+
+
+def test_finishing_a_batch_of_sessions_equals_finishing_each():
+    """A server batch finishes its sessions' replies in one computation (sessions grouped by convention
+    and body): the same replies as one by one, a session without a pose yet included."""
+    clip = make_synthetic_clip(6)
+    conventions = ["openxr", "unity", "openxr", "zup"]
+    sessions = [Session(Recorder(), get_convention(c), OFFSETS, StreamSettings()) for c in conventions]
+    alone = [Session(Recorder(), get_convention(c), OFFSETS, StreamSettings()) for c in conventions]
+    streams = [replay_messages(clip, Replay(c, 60.0)) for c in conventions]
+    rng = np.random.default_rng(0)
+    for k in range(6):
+        poses = [rng.normal(size=132).astype(np.float32) for _ in sessions]
+        # session 3 sends its first frame again and again (stale): no pose yet, nothing to place
+        frames = [parse_message(streams[i][k if i < 3 else 0][2]) for i in range(4)]
+        steps = [s.begin(f) for s, f in zip(sessions, frames, strict=True)]
+        got = finish_all(
+            sessions,
+            steps,
+            [p if st.observation is not None else None for p, st in zip(poses, steps, strict=True)],
+        )
+        for s, f, p, r in zip(alone, frames, poses, got, strict=True):
+            step = s.begin(f)
+            one = s.finish(step, p if step.observation is not None else None)
+            assert (one.seq, one.frame, one.event, one.hands) == (r.seq, r.frame, r.event, r.hands)
+            assert (one.body is None) == (r.body is None)
+            if one.body is not None:
+                for a, b in zip(one.body, r.body, strict=True):
+                    assert np.allclose(a, b, atol=1e-12)
+                assert np.allclose(one.joints, r.joints, atol=1e-12)
+    assert got[0].body is not None and got[3].body is None

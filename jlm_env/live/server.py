@@ -58,7 +58,7 @@ from jlm_env.live.protocol import (
     parse_message,
     seq_of,
 )
-from jlm_env.live.session import Reply, Session, Step, StreamSettings
+from jlm_env.live.session import Reply, Session, Step, StreamSettings, finish_all
 from jlm_env.skeleton import JOINT_NAMES, PARENTS, Skeleton
 from jlm_env.trackers import Tracker
 
@@ -429,11 +429,19 @@ class LiveServer:
                 for i in todo:
                     replies[i] = (self._error(items[i][0].sid, items[i][1], err), False)
                     steps.pop(i)
-        for i, step in steps.items():
-            try:
-                replies[i] = (self._body(items[i][0].session.finish(step, poses.get(i))), True)
-            except Exception as err:  # noqa: BLE001
-                replies[i] = (self._error(items[i][0].sid, items[i][1], err), False)
+        done = list(steps)
+        try:  # the bodies in one computation; should that fail, each on its own (its error its reply)
+            bodies = finish_all(
+                [items[i][0].session for i in done], [steps[i] for i in done], [poses.get(i) for i in done]
+            )
+            for i, reply in zip(done, bodies, strict=True):
+                replies[i] = (self._body(reply), True)
+        except Exception:  # noqa: BLE001
+            for i in done:
+                try:
+                    replies[i] = (self._body(items[i][0].session.finish(steps[i], poses.get(i))), True)
+                except Exception as err:  # noqa: BLE001
+                    replies[i] = (self._error(items[i][0].sid, items[i][1], err), False)
         if steps:
             wall, cpu = (time.perf_counter() - wall) * 1e3, (time.thread_time() - cpu) * 1e3
             n = len(steps)

@@ -227,24 +227,55 @@ class Session:
     def finish(self, step: Step, pose: np.ndarray | None) -> Reply:
         """The reply to :meth:`begin`'s frame, given the tracker's pose (132,) of its observation (None when
         it had none: the last pose is sent again)."""
-        if pose is not None:
-            self._local = pose_to_rotations(np.asarray(pose, dtype=np.float64))
-        return self._reply(step.frame, step.sample, step.hands, step.event)
+        return finish_all([self], [step], [pose])[0]
 
-    # ---------------------------------------------------------------------------------------- output
 
-    def _reply(self, frame: Frame, sample: _Sample, hands: tuple[str, str], event: str | None) -> Reply:
-        if self._local is None:
-            self.last_reply = Reply(frame.seq, frame.time, None, None, None, None, hands, event)
-            return self.last_reply
-        frame_time = self._start + self._grid_index / self.settings.rate
-        joints, glob = forward_kinematics(self._local, None, self.offsets)  # pelvis at the origin
-        root = sample.positions[0] - joints[HEAD]  # head alignment (jlm_env.pose.head_aligned_translation)
-        joints = joints + root
-        c = self.convention
-        rotations = np.concatenate([c.rotation_out(glob[:1]), c.local_rotation_out(self._local[1:])])
-        body = (c.position_out(root), c.matrix_to_quat(rotations), c.position_out(joints))
-        self.last_reply = Reply(
-            frame.seq, frame.time, self._grid_index, frame_time, body, joints, hands, event
+def place_bodies(
+    convention: Convention, local: np.ndarray, offsets: np.ndarray, heads: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Bodies (B, 22, 3, 3) local rotations placed by head alignment on ``heads`` (B, 3), in ours, ->
+    in ``convention``: root positions (B, 3), wire quaternions (B, 22, 4: the root's global rotation, then
+    the local ones) and joint positions (B, 22, 3); and the joint positions in ours (B, 22, 3)."""
+    joints, glob = forward_kinematics(local, None, offsets)  # pelvis at the origin
+    root = heads - joints[:, HEAD]  # head alignment (jlm_env.pose.head_aligned_translation)
+    joints = joints + root[:, None]
+    c = convention
+    rotations = np.concatenate([c.rotation_out(glob[:, :1]), c.local_rotation_out(local[:, 1:])], axis=1)
+    return c.position_out(root), c.matrix_to_quat(rotations), c.position_out(joints), joints
+
+
+def finish_all(sessions: list[Session], steps: list[Step], poses: list[np.ndarray | None]) -> list[Reply]:
+    """:meth:`Session.finish` of several sessions' frames at once (a server batch): the poses' rotations
+    and the bodies' forward kinematics and conversions are one computation for all the sessions that share
+    a convention and a body, not one per session."""
+    given = [i for i, pose in enumerate(poses) if pose is not None]
+    if given:
+        local = pose_to_rotations(np.stack([np.asarray(poses[i], dtype=np.float64) for i in given]))
+        for i, rotations in zip(given, local, strict=True):
+            sessions[i]._local = rotations
+    groups: dict[tuple[str, bytes], list[int]] = {}
+    for i, s in enumerate(sessions):
+        if s._local is not None:
+            groups.setdefault((s.convention.name, s.offsets.tobytes()), []).append(i)
+    bodies: dict[int, tuple[tuple[np.ndarray, np.ndarray, np.ndarray], np.ndarray]] = {}
+    for rows in groups.values():
+        first = sessions[rows[0]]
+        heads = np.stack([steps[i].sample.positions[0] for i in rows])
+        placed = place_bodies(
+            first.convention, np.stack([sessions[i]._local for i in rows]), first.offsets, heads
         )
-        return self.last_reply
+        for b, i in enumerate(rows):
+            bodies[i] = ((placed[0][b], placed[1][b], placed[2][b]), placed[3][b])
+    replies = []
+    for i, (s, step) in enumerate(zip(sessions, steps, strict=True)):
+        f = step.frame
+        if i in bodies:
+            frame_time = s._start + s._grid_index / s.settings.rate
+            body, joints = bodies[i]
+            s.last_reply = Reply(
+                f.seq, f.time, s._grid_index, frame_time, body, joints, step.hands, step.event
+            )
+        else:
+            s.last_reply = Reply(f.seq, f.time, None, None, None, None, step.hands, step.event)
+        replies.append(s.last_reply)
+    return replies
