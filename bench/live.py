@@ -16,6 +16,10 @@ and onnxruntime against PyTorch per frame (docs/live.md).
   period apart (out of step, as independent headsets are: a frame is batched only with those that
   arrived while the server was busy). PyTorch also with ``--workers 0`` (``*_workers0``: the batch on the
   event loop's own thread, no worker thread contending for the GIL between its many small ops).
+``four_clients_60hz_floor_tpose``: the four clients in step against ``tpose``, a tracker that costs
+nothing, as a control: what it misses is the machine's (and the measuring client's), not a tracker's.
+The measuring client keeps no bodies (``stream(..., keep_bodies=False)``), so that its own garbage
+collections do not pause it.
 
 Each case also records the server's own work per frame from its ``/stats`` (parse, session, tracker,
 reply; wall and CPU ms of its thread, a batch's time shared among its frames), the batch sizes, and the
@@ -120,7 +124,7 @@ def run_streams(url: str, clip, rate: float, clients: int, stagger: float = 0.0)
 
     async def one(k: int):
         await asyncio.sleep(k * stagger / rate)
-        return await stream(url, messages, "openxr", speed=1.0, timeout=20.0)
+        return await stream(url, messages, "openxr", speed=1.0, timeout=20.0, keep_bodies=False)
 
     async def all_streams():
         return await asyncio.gather(*(one(k) for k in range(clients)))
@@ -183,5 +187,13 @@ def main() -> None:
                             "clients": run_streams(url, clip, 60.0, 4, stagger),
                             "server": server_stats(url),
                         }
+    # the floor: the same four clients in step, the same server, and a tracker that costs nothing (tpose):
+    # frames late here are the machine's and the measuring client's, not any tracker's
+    with serve_process("--tracker", "tpose", timeout=600.0) as url:
+        run_streams(url, clip[:61], 60.0, 1)
+        results["four_clients_60hz_floor_tpose"] = {
+            "clients": run_streams(url, clip, 60.0, 4),
+            "server": server_stats(url),
+        }
     results["load_average_1min"] = round(os.getloadavg()[0], 2)
     write_result("live", results)

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from websockets.sync.client import connect
 
-from jlm_env.live.client import Replay, check_stream, replay_messages, stream
+from jlm_env.live.client import SLIM, Replay, check_stream, replay_messages, stream, summary
 from jlm_env.live.server import act_batch, session_tracker
 from jlm_env.pipeline import clip_signals
 from jlm_env.trackers import Tracker, make_tracker
@@ -187,6 +187,20 @@ def test_a_tracker_without_a_batched_step_serves_clients_one_frame_at_a_time():
         assert len(result.replies) == clip.num_frames and not result.errors
         diff = check_stream(clip, result, "openxr")
         assert max(diff["max_quat_diff"], diff["max_relative_position_diff"]) < 1e-5, diff
+
+
+def test_a_measuring_stream_can_keep_no_bodies():
+    """``stream(..., keep_bodies=False)`` (the benchmark's clients) keeps only what ``summary`` reads."""
+    clip = make_synthetic_clip(21, seed=5)
+    with live_server(make_tracker("tpose")) as server:
+        result = asyncio.run(
+            stream(server.url, replay_messages(clip, Replay()), speed=0.0, timeout=TIMEOUT, keep_bodies=False)
+        )
+    assert len(result.replies) == clip.num_frames
+    assert all(set(r) == set(SLIM) for r in result.replies.values())
+    assert [result.replies[k]["frame"] for k in range(1, 21)] == list(range(1, 21))
+    s = summary(result, 1.0)
+    assert s["bodies"] == s["sent"] == clip.num_frames and s["missed"]["lost"] == 0
 
 
 def test_batched_equals_one_by_one_with_gaps_and_other_rates(tracker):

@@ -139,7 +139,7 @@ def register(subparsers: Any) -> None:
         help="sessions' frames in one batched tracker step (1: no batching)",
     )
     p.add_argument(
-        "--batch-wait-ms", type=float, default=1.0, help="how long a batch may wait for sessions due by then"
+        "--batch-wait-ms", type=float, default=2.0, help="how long a batch may wait for sessions due by then"
     )
     p.add_argument(
         "--max-pending", type=int, default=2, help="frames waiting per client before the oldest is dropped"

@@ -27,6 +27,9 @@ from jlm_env.motion import MotionClip
 from jlm_env.pipeline import tracked_poses
 from jlm_env.rotations import matrix_to_quat, quat_to_matrix
 
+#: What a reply keeps when a stream does not keep bodies (``stream(..., keep_bodies=False)``).
+SLIM = ("type", "seq", "frame", "event")
+
 
 @dataclass(frozen=True)
 class Replay:
@@ -124,9 +127,13 @@ async def stream(
     convention: str = "openxr",
     speed: float = 1.0,
     timeout: float = 10.0,
+    keep_bodies: bool = True,
 ) -> StreamResult:
     """Send ``messages`` to the server at ``url`` (``speed`` 1: real time; 0: each frame once the previous
-    one's reply is back) and collect the replies; gives up ``timeout`` s after the last send."""
+    one's reply is back) and collect the replies; gives up ``timeout`` s after the last send.
+    ``keep_bodies=False`` keeps of each reply only its ``type``, ``seq``, ``frame`` and ``event`` (enough
+    for :func:`summary`): a measuring client then holds no growing heap of bodies, whose full garbage
+    collections would pause it mid-stream and show up as late frames (docs/live.md, "Pauses")."""
     from websockets.asyncio.client import connect
 
     async with connect(url, proxy=None, compression=None, open_timeout=timeout) as ws:
@@ -148,7 +155,7 @@ async def stream(
                     result.errors.append(reply)
                     wanted.discard(seq)
                 elif reply.get("type") == "body" and seq in sent:
-                    result.replies[seq] = reply
+                    result.replies[seq] = reply if keep_bodies else {k: reply.get(k) for k in SLIM}
                     result.latency[seq] = now - sent[seq]
                 got_one.set()
 

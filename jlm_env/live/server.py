@@ -10,7 +10,7 @@ One scheduler task does all tracker work. It takes the oldest waiting message of
 has one and works on them as one batch: each session takes its frame up to the tracker, the tracker runs
 one batched step for all the frames that need one (``act_batch``: for ``jlm``, one forward for all the
 sessions' windows), and each session finishes its reply. Clients in step (several sending at the same
-rate) share a batch: the scheduler waits up to ``batch_wait`` (1 ms) for sessions due to send by then, and
+rate) share a batch: the scheduler waits up to ``batch_wait`` (2 ms) for sessions due to send by then, and
 never for a lone client. Batches run in a thread pool (``workers``), off the event loop, so a session's
 frame never blocks another's I/O (``workers=0`` runs them on the loop: less overhead where there is one
 core). Each connection is read all the time and is in at most one batch, so its frames are worked on in
@@ -80,7 +80,7 @@ class ServerConfig:
     stream: StreamSettings = StreamSettings()
     workers: int = 1  # threads running tracker work (0: on the event loop itself, for one core)
     max_batch: int = 32  # sessions' frames worked on in one batched tracker step (1: one at a time)
-    batch_wait: float = 0.001  # s a batch may wait for the frames of sessions due by then
+    batch_wait: float = 0.002  # s a batch may wait for the frames of sessions due by then
     max_size: int = 64 * 1024  # largest message (bytes); a larger one closes the connection (1009)
     max_queue: int = 16  # incoming messages buffered per connection by the websockets library
     max_pending: int = 2  # messages read and waiting for tracker work; more drop the oldest frame
