@@ -9,13 +9,13 @@ and onnxruntime against PyTorch per frame (docs/live.md).
   time; p50/p90/p99/max in ms; goal p50 <= 6 ms, p99 <= 15 ms. With the PyTorch tracker and the ONNX one,
   each also with ``--busy-poll`` (``latency_90hz_*_busy_poll``: the server's loop never sleeps).
 * ``four_clients_60hz``: four clients at 60 Hz each at once (started together, so in step), the server
-  on every core: PyTorch with one worker thread (each round of four frames one batched step, the event
-  loop reading and sending meanwhile), onnxruntime (no batched step) with a worker per core; ``missed``
+  on every core: PyTorch with its tracker work on the event loop (the default; each round of four frames
+  one batched step), onnxruntime (no batched step) with a worker per core; ``missed``
   counts frames whose body did not come back within one frame period (16.7 ms) or at all (``late`` +
   ``dropped`` + ``lost``); goal: none. ``four_clients_60hz_staggered``: the same, the clients a quarter
   period apart (out of step, as independent headsets are: a frame is batched only with those that
-  arrived while the server was busy). PyTorch also with ``--workers 0`` (``*_workers0``: the batch on the
-  event loop's own thread, no worker thread contending for the GIL between its many small ops).
+  arrived while the server was busy). PyTorch also with ``--workers 1`` (``*_workers1``: the batch in a
+  worker thread, the event loop reading and sending meanwhile, the two taking the GIL from each other).
 ``four_clients_60hz_floor_tpose``: the four clients in step against ``tpose``, a tracker that costs
 nothing, as a control: what it misses is the machine's (and the measuring client's), not a tracker's.
 The measuring client keeps no bodies (``stream(..., keep_bodies=False)``), so that its own garbage
@@ -174,11 +174,11 @@ def main() -> None:
                         run_streams(url, clip, 90.0, 1)[0], server=server_stats(url)
                     )
             # four clients at 60 Hz, the server on every core: PyTorch runs a round of the four frames as
-            # one batch in one worker thread (its event loop reading and sending meanwhile); onnxruntime,
-            # which has no batched step, runs frames side by side in a worker per core. PyTorch also with
-            # the batch on the event loop itself (``_workers0``: no second thread taking the GIL from it)
+            # one batch on its event loop (the default); onnxruntime, which has no batched step, runs frames
+            # side by side in a worker per core. PyTorch also with the batch in a worker thread
+            # (``_workers1``: the event loop reading and sending meanwhile, the two sharing the GIL)
             os.sched_setaffinity(0, set(cpus))
-            variants = [("", "1"), ("_workers0", "0")] if name == "pytorch" else [("", str(len(cpus)))]
+            variants = [("", "0"), ("_workers1", "1")] if name == "pytorch" else [("", str(len(cpus)))]
             for suffix, workers in variants:
                 for case, stagger in (("four_clients_60hz", 0.0), ("four_clients_60hz_staggered", 0.25)):
                     with serve_process(*args, "--workers", workers, timeout=600.0) as url:

@@ -199,7 +199,7 @@ def test_a_busy_polling_server_serves_the_same_bodies(tracker):
     """``busy_poll`` (one core's event loop never sleeping) changes when work is noticed, not what it
     gives: two streams against it equal ``predict``; it refuses worker threads, whose GIL it would hold."""
     with pytest.raises(ValueError, match="workers=0"):
-        live_server(tracker, busy_poll=True).__enter__()
+        live_server(tracker, busy_poll=True, workers=1).__enter__()
     clips = [make_synthetic_clip(61, seed=s) for s in (8, 9)]
     with live_server(tracker, busy_poll=True, workers=0) as server:
 

@@ -131,7 +131,13 @@ def register(subparsers: Any) -> None:
     p.add_argument("--rate", type=float, default=60.0, help="the tracker's frame rate (Hz)")
     p.add_argument("--max-gap", type=float, default=0.25, help="longest gap (s) bridged before a restart")
     p.add_argument("--body", default="neutral", help="skeleton the body is placed on (neutral, male, female)")
-    p.add_argument("--workers", type=int, default=1, help="threads running tracker work (0: the event loop)")
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=0,
+        help="threads running tracker work (default 0: on the event loop; N for slow trackers, or ones "
+        "that release the GIL, such as the ONNX graph)",
+    )
     p.add_argument(
         "--max-batch",
         type=int,

@@ -11,9 +11,11 @@ has one and works on them as one batch: each session takes its frame up to the t
 one batched step for all the frames that need one (``act_batch``: for ``jlm``, one forward for all the
 sessions' windows), and each session finishes its reply. Clients in step (several sending at the same
 rate) share a batch: the scheduler waits up to ``batch_wait`` (2 ms) for sessions due to send by then, and
-never for a lone client. Batches run in a thread pool (``workers``), off the event loop, so a session's
-frame never blocks another's I/O (``workers=0`` runs them on the loop: less overhead where there is one
-core). Each connection is read all the time and is in at most one batch, so its frames are worked on in
+never for a lone client. Batches run on the event loop (``workers=0``, the default: a batch of the
+shipped ``jlm`` takes a few ms, and a worker thread would only trade the GIL back and forth with the
+loop), or in a thread pool (``workers``), off the loop, so that it keeps reading and sending during a
+batch: for slow trackers, and for trackers that release the GIL (onnxruntime), whose frames then run side
+by side. Each connection is read all the time and is in at most one batch, so its frames are worked on in
 order: a client that sends faster than the server keeps up has its oldest waiting frames dropped
 (``max_pending``, each answered ``dropped``), so replies stay fresh and memory bounded. Trackers share
 their model (read-only) and each session copies only the stream state (:func:`session_tracker`).
@@ -78,7 +80,7 @@ class ServerConfig:
     convention: str = "openxr"  # for clients that send no hello
     body: str = "neutral"  # the skeleton bodies are placed on (jlm_env.skeleton.Skeleton.smpl)
     stream: StreamSettings = StreamSettings()
-    workers: int = 1  # threads running tracker work (0: on the event loop itself, for one core)
+    workers: int = 0  # threads running tracker work (0: on the event loop itself; docs/live.md)
     max_batch: int = 32  # sessions' frames worked on in one batched tracker step (1: one at a time)
     batch_wait: float = 0.002  # s a batch may wait for the frames of sessions due by then
     max_size: int = 64 * 1024  # largest message (bytes); a larger one closes the connection (1009)
