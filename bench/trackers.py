@@ -14,7 +14,9 @@ machine in the same run: the bf16/fp32 speed-up this CPU offers, beside the one 
 machine kind's speed drifts by up to 1.45x between minutes, ``paper_vs_plain/threadsN`` also measures the
 two side by side: rounds of one jlm:paper frame in fp32, one in bf16 and the stock layer in its three
 modes, one after another, the ratios taken within each round, then their median; with ``stock_layers_x12``,
-what twelve stock bf16 layers (jlm:paper runs twelve per frame) cost in the same rounds.
+what twelve stock bf16 layers (jlm:paper runs twelve per frame) cost in the same rounds. The jlm trackers
+also run ``bf16_compiled``: bf16 with ``compile=True`` (their steady streaming step through
+``torch.compile``, compiled during the warm-up; ``policies.jlm.JLMTracker``), in the rounds too.
 
 ``python -m bench trackers``; ``JLM_BENCH_TRACKERS=jlm:small,jlm:paper`` restricts the set (``none``: only the
 plain layer) and writes ``bench/results/trackers-<set>.json`` instead of ``trackers.json``.
@@ -37,6 +39,8 @@ from jlm_env.skeleton import Skeleton, forward_kinematics
 
 #: tracker -> frames timed per setting (the paper model takes ~1 s per fp32 frame on this machine kind).
 FRAMES = {"tpose": 200, "avatarposer": 60, "agrol-mlp": 20, "jlm:small": 120, "jlm:paper": 4}
+#: settings timed per tracker family (default fp32 and bf16); jlm also with its compiled steady step
+DTYPES = {"jlm": ("fp32", "bf16", "bf16_compiled")}
 
 
 def load_signals() -> tuple[np.ndarray, str]:
@@ -54,18 +58,20 @@ def load_signals() -> tuple[np.ndarray, str]:
     return sparse_signal(clip.global_rotations, clip.joint_positions), "synthetic clip"
 
 
-def make(spec: str, bf16: bool):
-    """(tracker, where its weights came from)."""
+def make(spec: str, bf16: bool, compile: bool = False):  # noqa: A002 - torch.compile's name
+    """(tracker, where its weights came from); ``compile``: the jlm trackers' compiled steady step."""
     from jlm_env.trackers import make_tracker
     from policies.registration import learned
 
     if spec == "tpose":
         return make_tracker("tpose"), "none"
     registration, config = learned(spec)
+    kwargs = {"compile": True} if compile else {}
     if registration.default_weights(config).is_file():
-        return make_tracker(spec, bf16=bf16), registration.default_weights(config).name
+        return make_tracker(spec, bf16=bf16, **kwargs), registration.default_weights(config).name
     torch.manual_seed(0)
-    return registration.tracker_for(registration.build_model(config).eval(), spec, bf16=bf16), "random-init"
+    model = registration.build_model(config).eval()
+    return registration.tracker_for(model, spec, bf16=bf16, **kwargs), "random-init"
 
 
 def skeleton_for(tracker) -> Skeleton:
@@ -128,7 +134,9 @@ def plain_layer(threads: int, repeats: int = 5) -> dict[str, float]:
 def paper_vs_plain(threads: int, s: np.ndarray, rounds: int = 8) -> dict[str, float]:
     """jlm:paper streaming and the stock layer interleaved (module docstring): medians over ``rounds``."""
     torch.set_num_threads(threads)
-    trackers = {d: make("jlm:paper", bf16=d == "bf16")[0] for d in ("fp32", "bf16")}
+    trackers = {
+        d: make("jlm:paper", bf16=d != "fp32", compile=d == "bf16_compiled")[0] for d in DTYPES["jlm"]
+    }
     start = trackers["fp32"].window
     for t in trackers.values():
         t.reset()
@@ -149,6 +157,7 @@ def paper_vs_plain(threads: int, s: np.ndarray, rounds: int = 8) -> dict[str, fl
     med = {k: statistics.median(row[k] for row in rows) for k in rows[0]}
     ours = [row["paper_fp32_ms"] / row["paper_bf16_ms"] for row in rows]
     share = [o / (row["fp32_ms"] / row["bf16_autocast_ms"]) for o, row in zip(ours, rows, strict=True)]
+    compiled = [row["paper_fp32_ms"] / row["paper_bf16_compiled_ms"] for row in rows]
     return {
         "rounds": rounds,
         **{k: round(v, 3) for k, v in med.items()},
@@ -157,6 +166,7 @@ def paper_vs_plain(threads: int, s: np.ndarray, rounds: int = 8) -> dict[str, fl
         "share_of_autocast_speedup_median": round(statistics.median(share), 2),
         "share_min": round(min(share), 2),
         "share_max": round(max(share), 2),
+        "jlm_paper_compiled_speedup_median": round(statistics.median(compiled), 2),
         "load_average_1min": round(os.getloadavg()[0], 2),
     }
 
@@ -175,12 +185,12 @@ def main() -> None:
         for threads in (1, 2):
             torch.set_num_threads(threads)
             fp32_poses = None
-            for dtype in ("fp32", "bf16"):
-                tracker, weights = make(spec, bf16=dtype == "bf16")
+            for dtype in DTYPES.get(spec.split(":")[0], ("fp32", "bf16")):
+                tracker, weights = make(spec, bf16=dtype != "fp32", compile=dtype == "bf16_compiled")
                 start = max(tracker.window, 1)
                 if len(s) < start + n:
                     raise ValueError(f"bench signal has {len(s)} frames, {spec} needs {start + n}")
-                stream(tracker, s, start, min(2, n))  # warm-up (allocations, oneDNN kernels)
+                stream(tracker, s, start, min(2, n))  # warm-up (allocations, oneDNN kernels, compiling)
                 poses, wall, cpu = stream(tracker, s, start, n)
                 entry = {
                     "ms_per_frame_median": round(statistics.median(wall), 3),

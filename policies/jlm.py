@@ -36,7 +36,7 @@ Output of ``forward`` (the contract of ``policies.registration``): ``pose`` (B, 
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -463,7 +463,10 @@ class JLMTracker(ModelTracker):
     41 for ``paper``, 21 for ``small``; growing windows at the start as the released evaluation does; a
     banded model's is its receptive field, ``AvatarJLM.context_frames``, and its cache each temporal
     layer's keys and values). Keyword arguments as :class:`~policies.base.ModelTracker` (``bf16=True``: the
-    encoder under bf16 autocast)."""
+    encoder under bf16 autocast). ``compile=True``: the encoder of the steady streaming step (one stream, a
+    full window or a full past, so fixed shapes) runs through ``torch.compile`` (inductor, the weights
+    frozen as constants; compiled on the first such frame, about 10 s; the growing start, ``predict`` and
+    ``act_batch`` stay eager). It needs a C++ compiler; docs/speed.md has what it gains."""
 
     def __init__(
         self,
@@ -474,6 +477,7 @@ class JLMTracker(ModelTracker):
         bf16: bool = False,
         batch_size: int = 32,
         frame_chunk: int = 512,
+        compile: bool = False,  # noqa: A002 - torch.compile's own name for it
     ) -> None:
         if not isinstance(model, AvatarJLM):
             raise TypeError(f"JLMTracker needs an AvatarJLM model, got {type(model).__name__}")
@@ -499,6 +503,27 @@ class JLMTracker(ModelTracker):
         self._past: list[torch.Tensor] | None = None
         # The encoder's weights rounded to bf16 once, not by autocast on every frame (same numbers).
         self._encoder = bf16_weight_twin(self.model, "motion_net.transformer") if bf16 else self.model
+        self.compile = bool(compile)
+        # (encoder method, intra-op threads) -> its torch.compile, made on first use
+        self._compiled: dict[tuple[str, int], Callable] = {}
+
+    def __getstate__(self) -> dict[str, Any]:
+        """Copies (a server's sessions, worker processes) compile their own: compiled code is not copied."""
+        return dict(self.__dict__, _compiled={})
+
+    def _encoder_call(self, method: str, steady: bool) -> Callable:
+        """The encoder's ``method`` (``encode`` or ``encode_banded``), compiled for a steady step when
+        ``compile`` is set (class docstring). The compiled kernels split their loops for the intra-op
+        thread count they were compiled at, so each count gets its own (inductor's ``cpp.threads``, part
+        of its cache key: code compiled for one thread is not reused on two)."""
+        fn = getattr(self._encoder, method)
+        if not (self.compile and steady):
+            return fn
+        threads = torch.get_num_threads()
+        if (method, threads) not in self._compiled:
+            options = {"freezing": True, "cpp.threads": threads}
+            self._compiled[method, threads] = torch.compile(fn, dynamic=False, options=options)
+        return self._compiled[method, threads]
 
     def reset(self) -> None:
         self._cache.clear()
@@ -520,8 +545,9 @@ class JLMTracker(ModelTracker):
         """(B, w, 45, D) cached tokens -> (B, 132) float32 pose of each window's last frame. With ``bf16``
         only the encoder runs under autocast: the per-frame parts (raw world positions in, the pose out)
         stay in fp32, where bf16's 8-bit mantissa would cost millimetres for little time."""
+        encode = self._encoder_call("encode", tuple(windows.shape[:2]) == (1, self.window))
         with autocast(self.device, self.bf16):
-            features = self._encoder.encode(windows, last_only=True)
+            features = encode(windows, last_only=True)
         return self.model.regress(features.float())[:, -1].float().cpu()
 
     def _banded_poses(
@@ -530,9 +556,10 @@ class JLMTracker(ModelTracker):
         """Banded models: (B, n, 45, D) tokens of the next n frames of B streams and their past -> (B, n,
         132) float32 poses and the new past (the last k - 1 frames' keys and values of each temporal layer,
         (m, 2, B * 44, D); see ``AvatarJLM.encode_banded``)."""
-        with autocast(self.device, self.bf16):
-            features, cache = self._encoder.encode_banded(tokens, past)  # the past's tail, then these
         keep = self.model.config.temporal_band - 1
+        steady = tuple(tokens.shape[:2]) == (1, 1) and past is not None and past[0].shape[0] == keep
+        with autocast(self.device, self.bf16):
+            features, cache = self._encoder_call("encode_banded", steady)(tokens, past)  # past's tail, these
         new_past = [kv[max(0, kv.shape[0] - keep) :] for kv in cache]
         return self.model.regress(features.float()).float().cpu(), new_past
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import re
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -334,6 +335,23 @@ def test_banded_streaming_equals_predict_prime_batch_and_forward(first_spatial_c
     with pytest.raises(ValueError, match="banded"):
         JLMTracker(model, window=21)
     assert JLM.tracker_for(model, "jlm:small").window == model.context_frames == 9  # not the crop, 12
+
+
+@pytest.mark.skipif(shutil.which("g++") is None, reason="torch.compile's inductor needs a C++ compiler")
+def test_compiled_streaming_gives_the_eager_poses() -> None:
+    """``compile=True``: the steady step (a full past) compiled, the same poses as eager; the growing start
+    stays eager, and a copy (a server's session) compiles its own."""
+    import copy
+
+    model = banded()
+    s = signals(24, seed=13)
+    plain = JLMTracker(model)
+    eager = np.stack([plain.act(f) for f in s])
+    tracker = JLMTracker(model, compile=True)
+    compiled = np.stack([tracker.act(f) for f in s])
+    assert np.allclose(compiled, eager, atol=1e-5), np.abs(compiled - eager).max()
+    assert set(tracker._compiled) == {("encode_banded", torch.get_num_threads())}  # once the past was full
+    assert copy.deepcopy(tracker)._compiled == {}
 
 
 def test_banded_frames_never_see_the_future_or_beyond_the_field() -> None:
