@@ -10,8 +10,9 @@ stream give exactly the PyTorch tracker's growing windows. An engine keeps ``sta
 frames and starts a stream from zeros (``count`` 0); the shapes never change, so they can be allocated once.
 
 AvatarJLM configurations with ``temporal_band`` k (causal banded attention) cache more and run less: ``state``
-(num_blocks, k - 1, 45, D) holds each temporal layer's input of the last k - 1 frames, ``count`` how many
-of those k - 1 slots are filled, and a frame runs every layer once, for itself (:class:`BandedJLMStep`).
+(num_blocks, k - 1, 2, 44, D) holds each temporal layer's keys and values of the last k - 1 frames (the
+PyTorch tracker's cache), ``count`` how many of those k - 1 slots are filled, and a frame runs every layer
+once, for itself (:class:`BandedJLMStep`).
 
 :func:`export_onnx` writes the graph, and beside it the frame graph (:class:`FrameStep`): a frame's slot of
 ``state`` without the encoder, for frames whose pose is not needed. :class:`policies.onnx_tracker.OnnxTracker`
@@ -102,11 +103,11 @@ class JLMStep(StreamStep):
 
 
 class BandedJLMStep(nn.Module):
-    """AvatarJLM with ``temporal_band`` k: ``state`` (num_blocks, k - 1, 45, D), each temporal layer's inputs
-    of the last k - 1 frames (newest last), ``count`` the filled slots (up to k - 1; the empty ones are
-    hidden). The new frame goes through every layer once, attending to its slots, as
-    ``AvatarJLM.encode_banded`` does with a past. No frame graph: a frame's slots need the frames before
-    it. ``window`` is the receptive field (what ``prime`` needs)."""
+    """AvatarJLM with ``temporal_band`` k: ``state`` (num_blocks, k - 1, 2, 44, D), each temporal layer's keys
+    and values of the last k - 1 frames (newest last; ``AlternatingEncoder.temporal_cached``), ``count``
+    the filled slots (up to k - 1; the empty ones are hidden). The new frame goes through every layer once,
+    attending to its slots, as ``AvatarJLM.encode_banded`` does with a past. No frame graph: a frame's
+    slots need the frames before it. ``window`` is the receptive field (what ``prime`` needs)."""
 
     frame_graph = False
 
@@ -114,7 +115,7 @@ class BandedJLMStep(nn.Module):
         super().__init__()
         c = model.config
         self.model, self.window, self.slots = model, int(window), c.temporal_band - 1
-        self.state_shape = (c.num_blocks, self.slots, NUM_TOKENS, c.token_dim)
+        self.state_shape = (c.num_blocks, self.slots, 2, NUM_TOKENS - 1, c.token_dim)
 
     def forward(
         self, observation: torch.Tensor, state: torch.Tensor, count: torch.Tensor
@@ -127,11 +128,9 @@ class BandedJLMStep(nn.Module):
         for i in range(c.num_blocks):
             if i > 0 or not c.temporal_after_first_spatial:
                 x = enc.spatial(i, x, x[:, :, -1])
-            keys = torch.cat([state[i][None], x], dim=1)  # (1, k, 45, D)
-            levels.append(keys[0, 1:])
             bias = band_bias(m.motion_net.temporal_bias[i], 1, self.slots + 1)
-            bias = torch.where(filled, bias, HIDDEN)
-            x = enc.temporal(i, keys, keys[:, :, -1], key_bias=bias, queries=1)
+            x, kv = enc.temporal_cached(i, x, state[i], torch.where(filled, bias, HIDDEN))
+            levels.append(kv[1:])  # the oldest slot leaves, the new frame's keys and values come in
         return m.regress(x)[:, -1], torch.stack(levels), torch.clamp(count + 1, max=self.slots)
 
     def initial_state(self) -> tuple[torch.Tensor, torch.Tensor]:

@@ -69,7 +69,7 @@ def test_the_graph_names_its_state(jlm_export):
     outs = {o.name: [d.dim_value for d in o.type.tensor_type.shape.dim] for o in model.graph.output}
     shipped = make_tracker("jlm")  # the shipped weights' own window and cache (their config says)
     window, c = shipped.window, shipped.model.config
-    state = [c.num_blocks, c.temporal_band - 1, 45, 32] if c.temporal_band else [window, 45, 32]
+    state = [c.num_blocks, c.temporal_band - 1, 2, 44, 32] if c.temporal_band else [window, 45, 32]
     assert ins == {"observation": [1, 54], "state": state, "count": [1]}
     assert outs == {"pose": [1, 132], "next_state": state, "next_count": [1]}
     meta = {p.key: p.value for p in model.metadata_props}
@@ -114,8 +114,8 @@ def test_unsupported_trackers_are_refused(tmp_path):
         export_onnx(make_tracker("tpose"), tmp_path / "t.onnx")
 
 
-def test_a_banded_jlm_exports_its_layer_inputs_as_state(tmp_path, clip):
-    """``temporal_band`` models: state (blocks, k - 1, 45, D), no frame graph (a frame's slots need the
+def test_a_banded_jlm_exports_its_keys_and_values_as_state(tmp_path, clip):
+    """``temporal_band`` models: state (blocks, k - 1, 2, 44, D), no frame graph (a frame's slots need the
     frames before it), the same poses as PyTorch past the receptive field; ``prime`` runs full steps."""
     import torch
 
@@ -133,7 +133,7 @@ def test_a_banded_jlm_exports_its_layer_inputs_as_state(tmp_path, clip):
     ins = {
         i.name: [d.dim_value for d in i.type.tensor_type.shape.dim] for i in onnx.load(str(out)).graph.input
     }
-    assert ins["state"] == [2, 5, 45, model.config.token_dim]
+    assert ins["state"] == [2, 5, 2, 44, model.config.token_dim]
     tracker = OnnxTracker(out)
     assert tracker.frame_session is None and tracker.window == 11
     signals = clip_signals(clip)[:40]
