@@ -202,6 +202,8 @@ def band_bias(bias: torch.Tensor, queries: int, keys: int) -> torch.Tensor:
     being the last ``queries`` of ``keys`` consecutive frames. Query frame t sees key frames t - k + 1 .. t,
     key t - j with ``bias[:, j]``; any other key gets :data:`OUTSIDE_BAND`."""
     k = bias.shape[-1]
+    if queries == 1 and keys <= k:  # a streamed frame: key j is keys - 1 - j frames back, all in the band
+        return bias[:, :keys].flip(-1)[None, :, None]
     offset = torch.arange(keys - queries, keys, device=bias.device)[:, None] - torch.arange(
         keys, device=bias.device
     )

@@ -44,9 +44,7 @@ def encoder_layer_forward(
         q, k, v = F.linear(x, w, b).chunk(3, dim=-1)
     heads = lambda t: t.reshape(N, t.shape[1], H, D // H).transpose(1, 2)  # noqa: E731
     a = attention(heads(q), heads(k), heads(v), attn.dropout if layer.training else 0.0, key_bias)
-    a = attn.out_proj(a.transpose(1, 2).reshape(N, q_in.shape[1], D))
-    h = layer.norm1(q_in + layer.dropout1(a))
-    return layer.norm2(h + layer.dropout2(layer.linear2(layer.dropout(layer.activation(layer.linear1(h))))))
+    return layer_tail(layer, q_in, a.transpose(1, 2).reshape(N, q_in.shape[1], D))
 
 
 def encoder_layer_cached(
@@ -85,9 +83,27 @@ def encoder_layer_cached(
         k, v = kv.view(L, 2, N, H, dh).permute(1, 2, 3, 0, 4)  # each (N, H, L, dh)
         qh = q.reshape(n, N, H, dh).permute(1, 2, 0, 3)
         a = attention(qh, k, v, dropout, key_bias).permute(2, 0, 1, 3).reshape(n, N, D)
-    h = layer.norm1(x + layer.dropout1(attn.out_proj(a)))
-    out = layer.norm2(h + layer.dropout2(layer.linear2(layer.dropout(layer.activation(layer.linear1(h))))))
-    return out, kv
+    return layer_tail(layer, x, a), kv
+
+
+def layer_tail(layer: nn.TransformerEncoderLayer, x: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+    """The rest of a post-norm layer after the attention heads ``a`` (heads joined) of the positions ``x``:
+    the output projection, residual and norm, then the feed-forward, residual and norm. At inference the
+    same functions are called directly, not through the modules: the streamed ``jlm`` runs a few dozen
+    such calls per frame, and each module call costs a few microseconds of Python."""
+    attn = layer.self_attn
+    if layer.training:
+        h = layer.norm1(x + layer.dropout1(attn.out_proj(a)))
+        return layer.norm2(
+            h + layer.dropout2(layer.linear2(layer.dropout(layer.activation(layer.linear1(h)))))
+        )
+    h = _norm(layer.norm1, x + F.linear(a, attn.out_proj.weight, attn.out_proj.bias))
+    f = layer.activation(F.linear(h, layer.linear1.weight, layer.linear1.bias))
+    return _norm(layer.norm2, h + F.linear(f, layer.linear2.weight, layer.linear2.bias))
+
+
+def _norm(norm: nn.LayerNorm, x: torch.Tensor) -> torch.Tensor:
+    return F.layer_norm(x, norm.normalized_shape, norm.weight, norm.bias, norm.eps)
 
 
 def attention(

@@ -279,6 +279,8 @@ def test_band_bias_is_causal_banded_and_relative() -> None:
             expected = bias[:, t - j] if 0 <= t - j < 3 else torch.full((2,), OUTSIDE_BAND)
             assert torch.equal(full[:, t, j], expected), (t, j)
     assert torch.equal(band_bias(bias, 2, 5)[0], full[:, 3:])  # the last queries of the same frames
+    for keys in (1, 3):  # one query (a streamed frame) over its past, all within the band
+        assert torch.equal(band_bias(bias, 1, keys)[0], band_bias(bias, keys, keys)[0][:, -1:])
 
 
 def test_the_cached_layer_equals_the_layer_on_the_whole_sequence() -> None:
