@@ -157,7 +157,8 @@ class AvatarPoserStep(StreamStep):
 
 
 def stream_step(tracker: Tracker) -> StreamStep | BandedJLMStep:
-    """The :class:`StreamStep` of a built tracker (``jlm:small``, ``avatarposer``), in eval mode."""
+    """The streaming step of a built tracker, in eval mode: :class:`BandedJLMStep` for a banded jlm (the
+    shipped one), else the :class:`StreamStep` of a windowed ``jlm:small`` or ``avatarposer``."""
     model = getattr(tracker, "model", None)
     if getattr(tracker, "offline", False) or getattr(tracker, "start", "grow") != "grow":
         raise ValueError(f"tracker {tracker.name!r}: only causal, growing-window trackers export")
