@@ -111,11 +111,16 @@ def attention(
     q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, dropout: float, bias: torch.Tensor | None = None
 ) -> torch.Tensor:
     """Softmax attention (N, H, L, dh), ``bias`` added to the logits. Small heads use explicit batched
-    products, which beat PyTorch's fused CPU kernel on many short sequences; wide heads use the fused
-    kernel."""
-    if q.shape[-1] >= 32 or q.is_cuda:
+    products, which beat PyTorch's fused CPU kernel on many short sequences; wide fp32 heads use the fused
+    kernel. bf16 on CPU takes the explicit products too, with the softmax in fp32: the fused kernel and
+    bf16's own softmax are both slow there (one spatial layer of jlm:paper, 41 x 8 heads of 45 tokens:
+    2.4 ms fused against 1.1 ms; docs/speed.md), and fp32 weights are what the fused kernel accumulates in."""
+    low = q.dtype == torch.bfloat16
+    if q.is_cuda or (q.shape[-1] >= 32 and not low):
         bias = None if bias is None else bias.to(q.dtype)
         return F.scaled_dot_product_attention(q, k, v, attn_mask=bias, dropout_p=dropout)
     logits = (q * q.shape[-1] ** -0.5) @ k.transpose(-1, -2)
-    w = torch.softmax(logits if bias is None else logits + bias, dim=-1)
+    if low:
+        logits = logits.float()
+    w = torch.softmax(logits if bias is None else logits + bias, dim=-1).to(v.dtype)
     return F.dropout(w, dropout, training=dropout > 0) @ v

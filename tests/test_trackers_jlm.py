@@ -309,6 +309,30 @@ def test_the_cached_layer_equals_the_layer_on_the_whole_sequence() -> None:
             assert torch.allclose(kv_all, kv, atol=1e-6)
 
 
+@pytest.mark.parametrize("head_width", [8, 64])
+def test_bf16_attention_on_cpu_is_the_fused_fp32_attention_within_bf16_rounding(head_width: int) -> None:
+    """bf16 on CPU takes explicit products with an fp32 softmax (faster than the fused kernel there): the
+    same attention as PyTorch's fused fp32 kernel up to bf16's rounding of its inputs, a key bias
+    included, and the rounded inputs' attention computed in fp32 within bf16's output rounding."""
+    import torch.nn.functional as F
+
+    from policies.layers import attention
+
+    torch.manual_seed(5)
+    q, k, v = (torch.randn(6, 4, 9, head_width) for _ in range(3))
+    bias = torch.zeros(1, 4, 9, 9)
+    bias[..., 2] = -1e9  # key 2 hidden from every query
+    low = attention(*(t.bfloat16() for t in (q, k, v)), 0.0, bias)
+    assert low.dtype == torch.bfloat16
+    rounded = [t.bfloat16().float() for t in (q, k, v)]
+    exact = F.scaled_dot_product_attention(*rounded, attn_mask=bias)
+    assert torch.allclose(low.float(), exact, atol=2e-2, rtol=1e-2), (low.float() - exact).abs().max()
+    with torch.no_grad():  # the hidden key changes nothing: v[..., 2, :] has no weight
+        v2 = v.clone()
+        v2[..., 2, :] += 10.0
+        assert torch.equal(attention(q.bfloat16(), k.bfloat16(), v2.bfloat16(), 0.0, bias), low)
+
+
 @pytest.mark.parametrize("first_spatial_cached", [True, False])
 def test_banded_streaming_equals_predict_prime_batch_and_forward(first_spatial_cached: bool) -> None:
     model = banded(temporal_after_first_spatial=first_spatial_cached)
