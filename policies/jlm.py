@@ -460,6 +460,24 @@ class AvatarJLM(nn.Module):
 # ----------------------------------------------------------------------------------------- streaming
 
 
+def _frozen_compile(fn: Callable, threads: int) -> Callable:
+    """``torch.compile(fn)`` with the weights frozen as constants, compiled for ``threads`` intra-op threads.
+    Freezing is set around every call, not as a ``torch.compile`` option: dynamo reads it while tracing to
+    keep the parameters as constants, and given as an option it reaches inductor only, which then finds
+    none to freeze (the matrix products stay unpacked ``addmm``; jlm:paper bf16 ran 4-17 % slower so:
+    docs/speed.md). A patch costs about 15 us per call."""
+    from torch._inductor import config
+
+    compiled = torch.compile(fn, dynamic=False)
+    options = {"freezing": True, "cpp.threads": threads}
+
+    def call(*args: Any, **kwargs: Any) -> Any:
+        with config.patch(options):
+            return compiled(*args, **kwargs)
+
+    return call
+
+
 class JLMTracker(ModelTracker):
     """Causal sliding-window AvatarJLM tracker with a per-frame cache (window: the model's own unless given,
     41 for ``paper``, 21 for ``small``; growing windows at the start as the released evaluation does; a
@@ -523,8 +541,7 @@ class JLMTracker(ModelTracker):
             return fn
         threads = torch.get_num_threads()
         if (method, threads) not in self._compiled:
-            options = {"freezing": True, "cpp.threads": threads}
-            self._compiled[method, threads] = torch.compile(fn, dynamic=False, options=options)
+            self._compiled[method, threads] = _frozen_compile(fn, threads)
         return self._compiled[method, threads]
 
     def reset(self) -> None:

@@ -112,9 +112,10 @@ def attention(
 ) -> torch.Tensor:
     """Softmax attention (N, H, L, dh), ``bias`` added to the logits. Small heads use explicit batched
     products, which beat PyTorch's fused CPU kernel on many short sequences; wide fp32 heads use the fused
-    kernel. bf16 on CPU takes the explicit products too, with the softmax in fp32: the fused kernel and
-    bf16's own softmax are both slow there (one spatial layer of jlm:paper, 41 x 8 heads of 45 tokens:
-    2.4 ms fused against 1.1 ms; docs/speed.md), and fp32 weights are what the fused kernel accumulates in."""
+    kernel. bf16 on CPU takes the explicit products too, with the softmax in fp32: the fused bf16 kernel
+    and bf16's own softmax are both slow there (one spatial layer of jlm:paper, 41 x 8 heads of 45 tokens:
+    2.4 ms fused against 1.1 ms). Its logits are rounded to bf16 where the fused kernel keeps them in fp32;
+    jlm:paper's bf16 poses are as far from its fp32 ones either way (docs/speed.md)."""
     low = q.dtype == torch.bfloat16
     if q.is_cuda or (q.shape[-1] >= 32 and not low):
         bias = None if bias is None else bias.to(q.dtype)

@@ -366,16 +366,22 @@ def test_banded_streaming_equals_predict_prime_batch_and_forward(first_spatial_c
 @pytest.mark.skipif(shutil.which("g++") is None, reason="torch.compile's inductor needs a C++ compiler")
 def test_compiled_streaming_gives_the_eager_poses() -> None:
     """``compile=True``: the steady step (a full past) compiled, the same poses as eager; the growing start
-    stays eager, and a copy (a server's session) compiles its own."""
+    stays eager, and a copy (a server's session) compiles its own. The weights are frozen: inductor packs
+    the matrix products for oneDNN, which it does only for frozen weights (its own counter says so)."""
     import copy
+
+    from torch._dynamo.utils import counters  # inductor's pattern-matcher counts (private but stable)
 
     model = banded()
     s = signals(24, seed=13)
     plain = JLMTracker(model)
     eager = np.stack([plain.act(f) for f in s])
     tracker = JLMTracker(model, compile=True)
+    counters.clear()
     compiled = np.stack([tracker.act(f) for f in s])
     assert np.allclose(compiled, eager, atol=1e-5), np.abs(compiled - eager).max()
+    if torch.backends.mkldnn.is_available():
+        assert counters["inductor"]["mkldnn_linear_weight_pack_matcher_count"] > 0, dict(counters)
     assert set(tracker._compiled) == {("encode_banded", torch.get_num_threads())}  # once the past was full
     assert copy.deepcopy(tracker)._compiled == {}
 
