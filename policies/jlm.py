@@ -462,10 +462,10 @@ class AvatarJLM(nn.Module):
 
 def _frozen_compile(fn: Callable, threads: int) -> Callable:
     """``torch.compile(fn)`` with the weights frozen as constants, compiled for ``threads`` intra-op threads.
-    Freezing is set around every call, not as a ``torch.compile`` option: dynamo reads it while tracing to
-    keep the parameters as constants, and given as an option it reaches inductor only, which then finds
-    none to freeze (the matrix products stay unpacked ``addmm``; jlm:paper bf16 ran 4-17 % slower so:
-    docs/speed.md). A patch costs about 15 us per call."""
+    Freezing is set around every call, not as a ``torch.compile`` option: dynamo reads inductor's global
+    setting while tracing to keep the parameters as constants, and given as an option it reaches inductor
+    only, which then finds none to freeze (the matrix products stay unpacked ``addmm``; jlm:paper bf16 ran
+    4-17 % slower so: docs/speed.md). The patch costs about 15 us per call."""
     from torch._inductor import config
 
     compiled = torch.compile(fn, dynamic=False)
