@@ -47,8 +47,8 @@ from torch import nn
 
 from jlm_env.pose import POSE_DIM
 from jlm_env.rotations import Y_UP_TO_Z_UP
-from jlm_env.signals import SIGNAL_DIM
-from jlm_env.skeleton import HEAD, NUM_JOINTS, PARENTS, TRACKED, Skeleton
+from jlm_env.signals import SIGNAL_DIM, sparse_signal
+from jlm_env.skeleton import HEAD, NUM_JOINTS, PARENTS, TRACKED, Skeleton, forward_kinematics
 from jlm_env.trackers import check_observation, check_signals
 from policies import geometry
 from policies.base import ModelTracker, autocast, bf16_weight_twin, full_precision
@@ -460,16 +460,38 @@ class AvatarJLM(nn.Module):
 # ----------------------------------------------------------------------------------------- streaming
 
 
-def _frozen_compile(fn: Callable, threads: int) -> Callable:
+def rest_observation(offsets: np.ndarray) -> np.ndarray:
+    """The 54-number observation of a body standing still in the rest pose, upright (a warm-up input)."""
+    local = np.broadcast_to(np.eye(3), (2, NUM_JOINTS, 3, 3)).copy()
+    local[:, 0] = Y_UP_TO_Z_UP
+    positions, glob = forward_kinematics(local, np.zeros((2, 3)), offsets)
+    return sparse_signal(glob, positions)[-1]
+
+
+class _Compiled(dict):
+    """A tracker's compiled steps, keyed by step and intra-op threads (and model). Copies in this process
+    (a server's sessions, ``copy.deepcopy``) share it, so a step compiled once (``jlm-env serve
+    --compile`` compiles it at startup) serves every session; a pickled copy (a worker process) starts
+    empty, since compiled code does not cross processes."""
+
+    def __deepcopy__(self, memo: dict) -> _Compiled:
+        return self
+
+    def __reduce__(self) -> tuple:
+        return (_Compiled, ())
+
+
+def _frozen_compile(fn: Callable, threads: int, cpp_wrapper: bool = False) -> Callable:
     """``torch.compile(fn)`` with the weights frozen as constants, compiled for ``threads`` intra-op threads.
     Freezing is set around every call, not as a ``torch.compile`` option: dynamo reads inductor's global
     setting while tracing to keep the parameters as constants, and given as an option it reaches inductor
     only, which then finds none to freeze (the matrix products stay unpacked ``addmm``; jlm:paper bf16 ran
-    4-17 % slower so: docs/speed.md). The patch costs about 15 us per call."""
+    4-17 % slower so: docs/speed.md). The patch costs about 15 us per call. ``cpp_wrapper``: the compiled
+    graph is called from C++, not Python (a streamed frame of the small model: 0.74 against 0.88 ms)."""
     from torch._inductor import config
 
     compiled = torch.compile(fn, dynamic=False)
-    options = {"freezing": True, "cpp.threads": threads}
+    options = {"freezing": True, "cpp.threads": threads, "cpp_wrapper": cpp_wrapper}
 
     def call(*args: Any, **kwargs: Any) -> Any:
         with config.patch(options):
@@ -483,10 +505,12 @@ class JLMTracker(ModelTracker):
     41 for ``paper``, 21 for ``small``; growing windows at the start as the released evaluation does; a
     banded model's is its receptive field, ``AvatarJLM.context_frames``, and its cache each temporal
     layer's keys and values). Keyword arguments as :class:`~policies.base.ModelTracker` (``bf16=True``: the
-    encoder under bf16 autocast). ``compile=True``: the encoder of the steady streaming step (one stream, a
-    full window or a full past, so fixed shapes) runs through ``torch.compile`` (inductor, the weights
-    frozen as constants; compiled on the first such frame, about 10 s; the growing start, ``predict`` and
-    ``act_batch`` stay eager). It needs a C++ compiler; docs/speed.md has what it gains."""
+    encoder under bf16 autocast). ``compile=True``: the steady streaming step (one stream, a full window or
+    a full past, so fixed shapes) runs through ``torch.compile`` (inductor, the weights frozen as
+    constants): a banded model's whole step (tokens, encoder, pose), a windowed model's encoder. It is
+    compiled on the first such frame (10 to 30 s; :meth:`warm_up` does it ahead), and copies of the tracker
+    share it. The growing start, ``predict`` and ``act_batch`` stay eager. It needs a C++ compiler;
+    docs/speed.md has what it gains."""
 
     def __init__(
         self,
@@ -524,25 +548,20 @@ class JLMTracker(ModelTracker):
         # The encoder's weights rounded to bf16 once, not by autocast on every frame (same numbers).
         self._encoder = bf16_weight_twin(self.model, "motion_net.transformer") if bf16 else self.model
         self.compile = bool(compile)
-        # (encoder method, intra-op threads) -> its torch.compile, made on first use
-        self._compiled: dict[tuple[str, int], Callable] = {}
+        # (step, intra-op threads) -> its torch.compile, made on first use, shared by copies
+        self._compiled: _Compiled = _Compiled()
 
-    def __getstate__(self) -> dict[str, Any]:
-        """Copies (a server's sessions, worker processes) compile their own: compiled code is not copied."""
-        return dict(self.__dict__, _compiled={})
-
-    def _encoder_call(self, method: str, steady: bool) -> Callable:
-        """The encoder's ``method`` (``encode`` or ``encode_banded``), compiled for a steady step when
-        ``compile`` is set (class docstring). The compiled kernels split their loops for the intra-op
-        thread count they were compiled at, so each count gets its own (inductor's ``cpp.threads``, part
-        of its cache key: code compiled for one thread is not reused on two)."""
-        fn = getattr(self._encoder, method)
+    def _encoder_call(self, steady: bool) -> Callable:
+        """A windowed model's ``encode``, compiled for a steady step (one full window) when ``compile`` is
+        set (class docstring). The compiled kernels split their loops for the intra-op thread count they
+        were compiled at, so each count gets its own (inductor's ``cpp.threads``, part of its cache key:
+        code compiled for one thread is not reused on two)."""
         if not (self.compile and steady):
-            return fn
-        threads = torch.get_num_threads()
-        if (method, threads) not in self._compiled:
-            self._compiled[method, threads] = _frozen_compile(fn, threads)
-        return self._compiled[method, threads]
+            return self._encoder.encode
+        key = ("encode", torch.get_num_threads())
+        if key not in self._compiled:
+            self._compiled[key] = _frozen_compile(self._encoder.encode, key[1])
+        return self._compiled[key]
 
     def reset(self) -> None:
         self._cache.clear()
@@ -564,10 +583,48 @@ class JLMTracker(ModelTracker):
         """(B, w, 45, D) cached tokens -> (B, 132) float32 pose of each window's last frame. With ``bf16``
         only the encoder runs under autocast: the per-frame parts (raw world positions in, the pose out)
         stay in fp32, where bf16's 8-bit mantissa would cost millimetres for little time."""
-        encode = self._encoder_call("encode", tuple(windows.shape[:2]) == (1, self.window))
+        encode = self._encoder_call(tuple(windows.shape[:2]) == (1, self.window))
         with autocast(self.device, self.bf16):
             features = encode(windows, last_only=True)
         return self.model.regress(features.float())[:, -1].float().cpu()
+
+    def _steady_past(self) -> bool:
+        """Whether the banded cache holds a full past (k - 1 frames): the steady step's fixed shapes."""
+        keep = self.model.config.temporal_band - 1
+        return self._past is not None and self._past[0].shape[0] == keep
+
+    def _banded_step(
+        self, obs: torch.Tensor, past: list[torch.Tensor]
+    ) -> tuple[torch.Tensor, list[torch.Tensor]]:
+        """A banded model's streaming step as one function, for ``torch.compile``: an observation (54,)
+        and a full past -> the pose (132,) float32 and the new past; the numbers of ``act``'s eager path."""
+        keep = self.model.config.temporal_band - 1
+        tokens = self.model.frame_tokens(obs[None, None])[0]
+        with autocast(self.device, self.bf16):
+            features, cache = self._encoder.encode_banded(tokens, past)
+        pose = self.model.regress(features.float())[0, -1].float()
+        return pose, [kv[kv.shape[0] - keep :] for kv in cache]
+
+    def _compiled_step(self) -> Callable:
+        """:meth:`_banded_step` compiled for this thread count (:meth:`_encoder_call` says why) and this
+        model (copies that share it share the step; a copy with a model of its own compiles its own, since
+        the weights are frozen into the step), its graph called from C++."""
+        key = ("banded_step", torch.get_num_threads(), id(self.model))
+        if key not in self._compiled:
+            self._compiled[key] = _frozen_compile(self._banded_step, key[1], cpp_wrapper=True)
+        return self._compiled[key]
+
+    def warm_up(self, observation: np.ndarray | None = None) -> None:
+        """Compile the steady step now rather than on a stream's first full frame (``compile=True``; else
+        nothing): streams ``context_frames + 1`` copies of ``observation`` (default: a T-pose's signal),
+        then resets. ``jlm-env serve --compile`` calls it before it listens."""
+        if not self.compile:
+            return
+        if observation is None:
+            observation = rest_observation(Skeleton.smpl(self.model.config.body).offsets)
+        for _ in range(self.window + 1):
+            self.act(observation)
+        self.reset()
 
     def _banded_poses(
         self, tokens: torch.Tensor, past: list[torch.Tensor] | None
@@ -576,9 +633,8 @@ class JLMTracker(ModelTracker):
         132) float32 poses and the new past (the last k - 1 frames' keys and values of each temporal layer,
         (m, 2, B * 44, D); see ``AvatarJLM.encode_banded``)."""
         keep = self.model.config.temporal_band - 1
-        steady = tuple(tokens.shape[:2]) == (1, 1) and past is not None and past[0].shape[0] == keep
         with autocast(self.device, self.bf16):
-            features, cache = self._encoder_call("encode_banded", steady)(tokens, past)  # past's tail, these
+            features, cache = self._encoder.encode_banded(tokens, past)  # past's tail, these
         new_past = [kv[max(0, kv.shape[0] - keep) :] for kv in cache]
         return self.model.regress(features.float()).float().cpu(), new_past
 
@@ -594,6 +650,12 @@ class JLMTracker(ModelTracker):
     def act(self, observation: np.ndarray) -> np.ndarray:
         obs = torch.from_numpy(check_observation(observation))
         with torch.inference_mode():
+            if self.banded and self.compile and self._steady_past():
+                # contiguous: a past left by act_batch is a view into the batch's cache, whose strides
+                # would not match the compiled step's guards (a recompile, seconds, mid-stream)
+                past = [kv.contiguous() for kv in self._past]
+                pose, self._past = self._compiled_step()(obs.to(self.device), past)
+                return pose.cpu().numpy()
             tokens = self._frame_tokens(obs[None])
             if self.banded:
                 pose, self._past = self._banded_poses(tokens[None], self._past)

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import shutil
 import threading
 import time
 import urllib.request
@@ -150,11 +151,24 @@ def test_a_vanished_client_frees_its_state(tracker):
             assert json.loads(c.recv(TIMEOUT))["type"] == "body"
 
 
-def test_stream_command_against_serve_command_equals_predict(tmp_path, capsys):
+@pytest.mark.parametrize(
+    "compiled",
+    [
+        False,
+        pytest.param(
+            True,
+            marks=pytest.mark.skipif(shutil.which("g++") is None, reason="compiling needs a C++ compiler"),
+        ),
+    ],
+    ids=["eager", "compiled"],
+)
+def test_stream_command_against_serve_command_equals_predict(tmp_path, capsys, compiled):
     """The loopback test: ``jlm-env serve`` in a subprocess, ``jlm-env stream --check`` at 60 Hz in real
-    time, OpenXR convention (the server told to keep every frame however busy the test machine is)."""
+    time, OpenXR convention (the server told to keep every frame however busy the test machine is). With
+    ``--compile`` (the streaming step compiled at startup, shared by the sessions) the same bodies."""
     path = make_synthetic_clip(91, seed=7).save(tmp_path / "clip.npz")
-    with serve_process("--tracker", "jlm", "--max-pending", "1000") as url:
+    extra = ["--compile"] if compiled else []
+    with serve_process("--tracker", "jlm", "--max-pending", "1000", *extra, timeout=240.0) as url:
         out = tmp_path / "report.json"
         code = main(
             ["stream", str(path), "--url", url, "--convention", "openxr", "--check", "--out", str(out)]

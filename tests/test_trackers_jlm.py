@@ -365,10 +365,13 @@ def test_banded_streaming_equals_predict_prime_batch_and_forward(first_spatial_c
 
 @pytest.mark.skipif(shutil.which("g++") is None, reason="torch.compile's inductor needs a C++ compiler")
 def test_compiled_streaming_gives_the_eager_poses() -> None:
-    """``compile=True``: the steady step (a full past) compiled, the same poses as eager; the growing start
-    stays eager, and a copy (a server's session) compiles its own. The weights are frozen: inductor packs
-    the matrix products for oneDNN, which it does only for frozen weights (its own counter says so)."""
+    """``compile=True``: the steady step (a full past) compiled whole, the same poses as eager; the growing
+    start stays eager. The weights are frozen: inductor packs the matrix products for oneDNN, which it does
+    only for frozen weights (its own counter says so). ``warm_up`` compiles ahead and leaves the tracker
+    reset; copies sharing the model (a server's sessions) share the compiled step, a pickled one does
+    not."""
     import copy
+    import pickle
 
     from torch._dynamo.utils import counters  # inductor's pattern-matcher counts (private but stable)
 
@@ -378,12 +381,25 @@ def test_compiled_streaming_gives_the_eager_poses() -> None:
     eager = np.stack([plain.act(f) for f in s])
     tracker = JLMTracker(model, compile=True)
     counters.clear()
-    compiled = np.stack([tracker.act(f) for f in s])
-    assert np.allclose(compiled, eager, atol=1e-5), np.abs(compiled - eager).max()
+    tracker.warm_up()
+    key = ("banded_step", torch.get_num_threads(), id(model))
+    assert set(tracker._compiled) == {key} and tracker._past is None  # compiled, then reset
     if torch.backends.mkldnn.is_available():
         assert counters["inductor"]["mkldnn_linear_weight_pack_matcher_count"] > 0, dict(counters)
-    assert set(tracker._compiled) == {("encode_banded", torch.get_num_threads())}  # once the past was full
-    assert copy.deepcopy(tracker)._compiled == {}
+    session = copy.deepcopy(tracker, {id(model): model})
+    compiled = np.stack([session.act(f) for f in s])
+    assert np.allclose(compiled, eager, atol=1e-5), np.abs(compiled - eager).max()
+    assert session._compiled is tracker._compiled and len(tracker._compiled) == 1
+    graphs = counters["stats"]["unique_graphs"]
+    streams = [copy.deepcopy(tracker, {id(model): model}) for _ in range(3)]
+    for t in range(12):  # full pasts, then a batch (its views as pasts), then lone frames again
+        if t % 4 == 2:
+            tracker.act_batch(streams, s[t : t + 1].repeat(3, 0))
+        else:
+            for stream in streams:
+                stream.act(s[t])
+    assert counters["stats"]["unique_graphs"] == graphs  # nothing was compiled again
+    assert pickle.loads(pickle.dumps(tracker))._compiled == {}
 
 
 def test_banded_frames_never_see_the_future_or_beyond_the_field() -> None:

@@ -47,7 +47,10 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     from jlm_env.live.session import StreamSettings
     from jlm_env.trackers import make_tracker
 
-    tracker = make_tracker(args.tracker, weights=args.weights)
+    tracker = make_tracker(args.tracker, weights=args.weights, **({"compile": True} if args.compile else {}))
+    if args.compile and hasattr(tracker, "warm_up"):
+        print(f"compiling {tracker.name}'s streaming step (once, before serving)...", flush=True)
+        tracker.warm_up()  # the sessions' copies share what it compiles
     config = ServerConfig(
         host=args.host,
         port=args.port,
@@ -155,6 +158,12 @@ def register(subparsers: Any) -> None:
         action="store_true",
         help="poll sockets without sleeping: lower latency on a core of its own, at 100%% of it "
         "(needs --workers 0)",
+    )
+    p.add_argument(
+        "--compile",
+        action="store_true",
+        help="compile the tracker's streaming step with torch.compile before serving (jlm: 10 to 30 s at "
+        "startup, needs a C++ compiler; a lone frame then costs about half)",
     )
     p.add_argument("--threads", type=int, default=1, help="intra-op threads of the tracker (0: its default)")
     p.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0: never)")
