@@ -62,12 +62,11 @@ def matrix_to_quat(R: np.ndarray) -> np.ndarray:
     m00, m11, m22 = m[..., 0, 0], m[..., 1, 1], m[..., 2, 2]
     a, b, c = m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] - m[..., 0, 1]
     d, e, f = m[..., 0, 1] + m[..., 1, 0], m[..., 0, 2] + m[..., 2, 0], m[..., 1, 2] + m[..., 2, 1]
-    cands = np.empty(m.shape[:-2] + (4, 4))
-    cands[..., 0, :] = np.moveaxis(np.array([1 + m00 + m11 + m22, a, b, c]), 0, -1)
-    cands[..., 1, :] = np.moveaxis(np.array([a, 1 + m00 - m11 - m22, d, e]), 0, -1)
-    cands[..., 2, :] = np.moveaxis(np.array([b, d, 1 - m00 + m11 - m22, f]), 0, -1)
-    cands[..., 3, :] = np.moveaxis(np.array([c, e, f, 1 - m00 - m11 + m22]), 0, -1)
-    diag = np.moveaxis(np.array([m00 + m11 + m22, m00, m11, m22]), 0, -1)
+    t0, t1 = 1 + m00 + m11 + m22, 1 + m00 - m11 - m22
+    t2, t3 = 1 - m00 + m11 - m22, 1 - m00 - m11 + m22
+    # the four candidates (rows) in one array: one stack, not one per row (a server's reply per frame)
+    cands = np.stack([t0, a, b, c, a, t1, d, e, b, d, t2, f, c, e, f, t3], -1).reshape(m.shape[:-2] + (4, 4))
+    diag = np.stack([m00 + m11 + m22, m00, m11, m22], -1)
     q = np.take_along_axis(cands, np.argmax(diag, axis=-1)[..., None, None], axis=-2)[..., 0, :]
     q = q / np.linalg.norm(q, axis=-1, keepdims=True)
     return np.where(q[..., :1] < 0, -q, q)
