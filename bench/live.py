@@ -16,6 +16,8 @@ and onnxruntime against PyTorch per frame (docs/live.md).
   period apart (out of step, as independent headsets are: a frame is batched only with those that
   arrived while the server was busy). PyTorch also with ``--workers 1`` (``*_workers1``: the batch in a
   worker thread, the event loop reading and sending meanwhile, the two taking the GIL from each other).
+``pytorch_compiled``: the same PyTorch tracker served with ``--compile`` (its streaming step compiled at
+startup, shared by the sessions), in every case the plain one runs in but ``_workers1``.
 ``four_clients_60hz_floor_tpose``: the four clients in step against ``tpose``, a tracker that costs
 nothing, as a control: what it misses is the machine's (and the measuring client's), not a tracker's.
 The measuring client keeps no bodies (``stream(..., keep_bodies=False)``), so that its own garbage
@@ -155,12 +157,16 @@ def main() -> None:
             "onnxruntime": per_frame_ms(OnnxTracker(onnx_path), signals),
             "pytorch_batch4": per_batch_ms(make_tracker("jlm"), signals),
         }
+        compiled = make_tracker("jlm", compile=True)
+        compiled.warm_up()
+        results["tracker_ms"]["pytorch_compiled"] = per_frame_ms(compiled, signals)
         # the measuring client too: its full collections over torch's and the export's objects stopped
         # all four streams for up to 256 ms, whose frames then came in a burst (docs/live.md, "Pauses")
         gc.collect()
         gc.freeze()
         trackers = {
             "pytorch": ["--tracker", "jlm"],
+            "pytorch_compiled": ["--tracker", "jlm", "--compile"],
             "onnxruntime": ["--tracker", "policies.onnx_tracker:OnnxTracker", "--weights", str(onnx_path)],
         }
         for name, args in trackers.items():
@@ -178,7 +184,9 @@ def main() -> None:
             # side by side in a worker per core. PyTorch also with the batch in a worker thread
             # (``_workers1``: the event loop reading and sending meanwhile, the two sharing the GIL)
             os.sched_setaffinity(0, set(cpus))
-            variants = [("", "0"), ("_workers1", "1")] if name == "pytorch" else [("", str(len(cpus)))]
+            variants = {"pytorch": [("", "0"), ("_workers1", "1")], "pytorch_compiled": [("", "0")]}.get(
+                name, [("", str(len(cpus)))]
+            )
             for suffix, workers in variants:
                 for case, stagger in (("four_clients_60hz", 0.0), ("four_clients_60hz_staggered", 0.25)):
                     with serve_process(*args, "--workers", workers, timeout=600.0) as url:
