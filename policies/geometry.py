@@ -57,6 +57,11 @@ def fk_levels(parents: tuple[int, ...]) -> tuple[tuple[tuple[int, ...], tuple[in
     )
 
 
+#: SMPL's levels, worked out once: ``torch.compile`` then reads a constant instead of tracing through the
+#: cache (which it would warn about at every compilation).
+SMPL_LEVELS = fk_levels(PARENTS)
+
+
 def forward_kinematics(
     local: torch.Tensor,
     root_translation: torch.Tensor | None,
@@ -71,7 +76,8 @@ def forward_kinematics(
     zero = torch.zeros(local.shape[:-3] + (1, 3), dtype=local.dtype, device=local.device)
     pos = zero if root_translation is None else root_translation.to(local)[..., None, :]
     globs, positions, order = [glob], [pos], [0]
-    for joints, up in fk_levels(tuple(parents)):
+    levels = SMPL_LEVELS if tuple(parents) == PARENTS else fk_levels(tuple(parents))
+    for joints, up in levels:
         parent_glob, parent_pos = _take(glob, up, -3), _take(pos, up, -2)
         glob = parent_glob @ _take(local, joints, -3)
         pos = parent_pos + (parent_glob @ _take(offsets, joints, -2)[..., None])[..., 0]
