@@ -16,7 +16,9 @@ two side by side: rounds of one jlm:paper frame in fp32, one in bf16 and the sto
 modes, one after another, the ratios taken within each round, then their median; with ``stock_layers_x12``,
 what twelve stock bf16 layers (jlm:paper runs twelve per frame) cost in the same rounds. The jlm trackers
 also run ``bf16_compiled``: bf16 with ``compile=True`` (their steady streaming step through
-``torch.compile``, compiled during the warm-up; ``policies.jlm.JLMTracker``), in the rounds too.
+``torch.compile``, compiled during the warm-up; ``policies.jlm.JLMTracker``), in the rounds too, and
+jlm:small also ``fp32_compiled`` (what ``jlm-env serve --compile`` runs; ``vs_fp32_eager_mm``: its distance
+from the eager poses).
 
 ``python -m bench trackers``; ``JLM_BENCH_TRACKERS=jlm:small,jlm:paper`` restricts the set (``none``: only the
 plain layer) and writes ``bench/results/trackers-<set>.json`` instead of ``trackers.json``.
@@ -39,8 +41,14 @@ from jlm_env.skeleton import Skeleton, forward_kinematics
 
 #: tracker -> frames timed per setting (the paper model takes ~1 s per fp32 frame on this machine kind).
 FRAMES = {"tpose": 200, "avatarposer": 60, "agrol-mlp": 20, "jlm:small": 120, "jlm:paper": 4}
-#: settings timed per tracker family (default fp32 and bf16); jlm also with its compiled steady step
-DTYPES = {"jlm": ("fp32", "bf16", "bf16_compiled")}
+#: settings timed per tracker or family (default fp32 and bf16); jlm also with its compiled steady step,
+#: the small one in fp32 too (what ``jlm-env serve --compile`` runs)
+DTYPES = {
+    "jlm:small": ("fp32", "fp32_compiled", "bf16", "bf16_compiled"),
+    "jlm": ("fp32", "bf16", "bf16_compiled"),
+}
+#: jlm:paper's settings in the interleaved rounds
+PAPER_ROUNDS = ("fp32", "bf16", "bf16_compiled")
 
 
 def load_signals() -> tuple[np.ndarray, str]:
@@ -134,9 +142,7 @@ def plain_layer(threads: int, repeats: int = 5) -> dict[str, float]:
 def paper_vs_plain(threads: int, s: np.ndarray, rounds: int = 8) -> dict[str, float]:
     """jlm:paper streaming and the stock layer interleaved (module docstring): medians over ``rounds``."""
     torch.set_num_threads(threads)
-    trackers = {
-        d: make("jlm:paper", bf16=d != "fp32", compile=d == "bf16_compiled")[0] for d in DTYPES["jlm"]
-    }
+    trackers = {d: make("jlm:paper", bf16=d != "fp32", compile=d == "bf16_compiled")[0] for d in PAPER_ROUNDS}
     start = trackers["fp32"].window
     for t in trackers.values():
         t.reset()
@@ -185,8 +191,9 @@ def main() -> None:
         for threads in (1, 2):
             torch.set_num_threads(threads)
             fp32_poses = None
-            for dtype in DTYPES.get(spec.split(":")[0], ("fp32", "bf16")):
-                tracker, weights = make(spec, bf16=dtype != "fp32", compile=dtype == "bf16_compiled")
+            for dtype in DTYPES.get(spec, DTYPES.get(spec.split(":")[0], ("fp32", "bf16"))):
+                bf16, compiled = dtype.startswith("bf16"), dtype.endswith("_compiled")
+                tracker, weights = make(spec, bf16=bf16, compile=compiled)
                 start = max(tracker.window, 1)
                 if len(s) < start + n:
                     raise ValueError(f"bench signal has {len(s)} frames, {spec} needs {start + n}")
@@ -206,7 +213,7 @@ def main() -> None:
                     entry["parameters"] = sum(p.numel() for p in model.parameters())
                 if dtype == "fp32":
                     fp32_poses = poses
-                elif spec != "tpose":
+                elif spec != "tpose":  # bf16, or fp32 compiled: how far from the eager fp32 poses
                     frames = s[start : start + n]
                     skel = skeleton_for(tracker)
                     d = (
@@ -217,8 +224,9 @@ def main() -> None:
                         )
                         * 1e3
                     )
-                    entry["bf16_vs_fp32_mm_mean"] = round(float(d.mean()), 3)
-                    entry["bf16_vs_fp32_mm_max"] = round(float(d.max()), 3)
+                    name = "bf16_vs_fp32" if bf16 else "vs_fp32_eager"
+                    entry[f"{name}_mm_mean"] = round(float(d.mean()), 3)
+                    entry[f"{name}_mm_max"] = round(float(d.max()), 3)
                 results[f"{spec}/threads{threads}/{dtype}"] = entry
                 print(spec, threads, dtype, entry, flush=True)
     for threads in (1, 2):
