@@ -558,7 +558,7 @@ class JLMTracker(ModelTracker):
         code compiled for one thread is not reused on two)."""
         if not (self.compile and steady):
             return self._encoder.encode
-        key = ("encode", torch.get_num_threads())
+        key = ("encode", torch.get_num_threads(), id(self.model))  # by model: see _compiled_step
         if key not in self._compiled:
             self._compiled[key] = _frozen_compile(self._encoder.encode, key[1])
         return self._compiled[key]
@@ -616,8 +616,8 @@ class JLMTracker(ModelTracker):
 
     def warm_up(self, observation: np.ndarray | None = None) -> None:
         """Compile the steady step now rather than on a stream's first full frame (``compile=True``; else
-        nothing): streams ``context_frames + 1`` copies of ``observation`` (default: a T-pose's signal),
-        then resets. ``jlm-env serve --compile`` calls it before it listens."""
+        nothing): streams ``window + 1`` copies of ``observation`` (default: a T-pose's signal), then
+        resets. ``jlm-env serve --compile`` calls it before it listens."""
         if not self.compile:
             return
         if observation is None:

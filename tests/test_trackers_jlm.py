@@ -312,8 +312,8 @@ def test_the_cached_layer_equals_the_layer_on_the_whole_sequence() -> None:
 @pytest.mark.parametrize("head_width", [8, 64])
 def test_bf16_attention_on_cpu_is_the_fused_fp32_attention_within_bf16_rounding(head_width: int) -> None:
     """bf16 on CPU takes explicit products with an fp32 softmax (faster than the fused kernel there): the
-    same attention as PyTorch's fused fp32 kernel up to bf16's rounding of its inputs, a key bias
-    included, and the rounded inputs' attention computed in fp32 within bf16's output rounding."""
+    attention of the bf16-rounded inputs as PyTorch's fused fp32 kernel computes it, within bf16's
+    rounding of the logits and the output, a key bias included; a key the bias hides gets no weight."""
     import torch.nn.functional as F
 
     from policies.layers import attention
@@ -327,10 +327,9 @@ def test_bf16_attention_on_cpu_is_the_fused_fp32_attention_within_bf16_rounding(
     rounded = [t.bfloat16().float() for t in (q, k, v)]
     exact = F.scaled_dot_product_attention(*rounded, attn_mask=bias)
     assert torch.allclose(low.float(), exact, atol=2e-2, rtol=1e-2), (low.float() - exact).abs().max()
-    with torch.no_grad():  # the hidden key changes nothing: v[..., 2, :] has no weight
-        v2 = v.clone()
-        v2[..., 2, :] += 10.0
-        assert torch.equal(attention(q.bfloat16(), k.bfloat16(), v2.bfloat16(), 0.0, bias), low)
+    v2 = v.clone()
+    v2[..., 2, :] += 10.0  # the hidden key's values change nothing
+    assert torch.equal(attention(q.bfloat16(), k.bfloat16(), v2.bfloat16(), 0.0, bias), low)
 
 
 @pytest.mark.parametrize("first_spatial_cached", [True, False])
