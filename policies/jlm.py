@@ -35,6 +35,7 @@ Output of ``forward`` (the contract of ``policies.registration``): ``pose`` (B, 
 
 from __future__ import annotations
 
+import threading
 from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -486,16 +487,23 @@ def _frozen_compile(fn: Callable, threads: int, cpp_wrapper: bool = False) -> Ca
     Freezing is set around every call, not as a ``torch.compile`` option: dynamo reads inductor's global
     setting while tracing to keep the parameters as constants, and given as an option it reaches inductor
     only, which then finds none to freeze (the matrix products stay unpacked ``addmm``; jlm:paper bf16 ran
-    4-17 % slower so: docs/speed.md). The patch costs about 15 us per call. ``cpp_wrapper``: the compiled
-    graph is called from C++, not Python (a streamed frame of the small model: 0.74 against 0.88 ms)."""
+    4-17 % slower so: docs/speed.md). It is set for the first call only, the one that compiles, under a
+    lock: a patch of the global setting from several threads at once (a server's workers) could leave it
+    changed for the whole process. ``cpp_wrapper``: the compiled graph is called from C++, not Python (a
+    streamed frame of the small model: 0.74 against 0.88 ms)."""
     from torch._inductor import config
 
     compiled = torch.compile(fn, dynamic=False)
     options = {"freezing": True, "cpp.threads": threads, "cpp_wrapper": cpp_wrapper}
+    lock, done = threading.Lock(), threading.Event()
 
     def call(*args: Any, **kwargs: Any) -> Any:
-        with config.patch(options):
+        if done.is_set():
             return compiled(*args, **kwargs)
+        with lock, config.patch(options):
+            out = compiled(*args, **kwargs)
+        done.set()
+        return out
 
     return call
 
