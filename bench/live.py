@@ -19,7 +19,8 @@ and onnxruntime against PyTorch per frame (docs/live.md).
 ``pytorch_compiled``: the same PyTorch tracker served with ``--compile`` (its streaming step compiled at
 startup, shared by the sessions), in every case the plain one runs in but ``_workers1``.
 ``four_clients_60hz_floor_tpose``: the four clients in step against ``tpose``, a tracker that costs
-nothing, as a control: what it misses is the machine's (and the measuring client's), not a tracker's.
+nothing, as a control: what it misses is the machine's (and the measuring client's), not a tracker's
+(``four_clients_60hz_staggered_floor_tpose``: the same, staggered).
 The measuring client keeps no bodies (``stream(..., keep_bodies=False)``), so that its own garbage
 collections do not pause it.
 
@@ -197,11 +198,10 @@ def main() -> None:
                         }
     # the floor: the same four clients in step, the same server, and a tracker that costs nothing (tpose):
     # frames late here are the machine's and the measuring client's, not any tracker's
-    with serve_process("--tracker", "tpose", timeout=600.0) as url:
-        run_streams(url, clip[:61], 60.0, 1)
-        results["four_clients_60hz_floor_tpose"] = {
-            "clients": run_streams(url, clip, 60.0, 4),
-            "server": server_stats(url),
-        }
+    floors = (("four_clients_60hz_floor_tpose", 0.0), ("four_clients_60hz_staggered_floor_tpose", 0.25))
+    for case, stagger in floors:
+        with serve_process("--tracker", "tpose", timeout=600.0) as url:
+            run_streams(url, clip[:61], 60.0, 1)
+            results[case] = {"clients": run_streams(url, clip, 60.0, 4, stagger), "server": server_stats(url)}
     results["load_average_1min"] = round(os.getloadavg()[0], 2)
     write_result("live", results)
