@@ -185,6 +185,11 @@ def test_stream_command_against_serve_command_equals_predict(tmp_path, capsys, c
     assert check["max_position_diff"] < 1e-5
 
 
+def test_serve_compile_names_a_tracker_without_a_compiled_step() -> None:
+    with pytest.raises(SystemExit, match="--compile: tracker 'tpose' has no compiled step"):
+        main(["serve", "--tracker", "tpose", "--compile", "--duration", "1"])
+
+
 class SlowTracker(Tracker):
     """The rest pose, 30 ms a frame: a server that cannot keep up."""
 

@@ -47,7 +47,16 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     from jlm_env.live.session import StreamSettings
     from jlm_env.trackers import make_tracker
 
-    tracker = make_tracker(args.tracker, weights=args.weights, **({"compile": True} if args.compile else {}))
+    options = {"compile": True} if args.compile else {}
+    try:
+        tracker = make_tracker(args.tracker, weights=args.weights, **options)
+    except TypeError as err:
+        if not args.compile:
+            raise
+        raise SystemExit(
+            f"jlm-env serve: --compile: tracker {args.tracker!r} has no compiled step (it takes no "
+            f"compile option: {err}); the jlm trackers have one"
+        ) from None
     if args.compile and hasattr(tracker, "warm_up"):
         print(f"compiling {tracker.name}'s streaming step (once, before serving)...", flush=True)
         tracker.warm_up()  # the sessions' copies share what it compiles
