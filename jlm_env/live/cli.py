@@ -59,7 +59,14 @@ def _cmd_serve(args: argparse.Namespace) -> int:
         ) from None
     if args.compile and hasattr(tracker, "warm_up"):
         print(f"compiling {tracker.name}'s streaming step (once, before serving)...", flush=True)
-        tracker.warm_up()  # the sessions' copies share what it compiles
+        try:
+            tracker.warm_up()  # the sessions' copies share what it compiles
+        except Exception as err:  # noqa: BLE001 - inductor's errors run to pages; say the likely cause
+            first = (str(err).strip().splitlines() or [""])[0][:300]
+            raise SystemExit(
+                f"jlm-env serve: --compile: compiling failed ({type(err).__name__}: {first}); it needs a "
+                "C++ compiler (g++ or clang++); serve without --compile"
+            ) from None
     config = ServerConfig(
         host=args.host,
         port=args.port,
@@ -172,7 +179,7 @@ def register(subparsers: Any) -> None:
         "--compile",
         action="store_true",
         help="compile the tracker's streaming step with torch.compile before serving (jlm: 10 to 30 s at "
-        "startup, needs a C++ compiler; a lone frame then costs about half)",
+        "startup, needs a C++ compiler; a lone frame's tracker step then takes under half as long)",
     )
     p.add_argument("--threads", type=int, default=1, help="intra-op threads of the tracker (0: its default)")
     p.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0: never)")
