@@ -484,12 +484,12 @@ class _Compiled(dict):
 
 def _frozen_compile(fn: Callable, threads: int, cpp_wrapper: bool = False) -> Callable:
     """``torch.compile(fn)`` with the weights frozen as constants, compiled for ``threads`` intra-op threads.
-    Freezing is set around every call, not as a ``torch.compile`` option: dynamo reads inductor's global
+    Freezing is set as inductor's global setting, not as a ``torch.compile`` option: dynamo reads that
     setting while tracing to keep the parameters as constants, and given as an option it reaches inductor
     only, which then finds none to freeze (the matrix products stay unpacked ``addmm``; jlm:paper bf16 ran
-    4-17 % slower so: docs/speed.md). It is set for the first call only, the one that compiles, under a
-    lock: a patch of the global setting from several threads at once (a server's workers) could leave it
-    changed for the whole process. ``cpp_wrapper``: the compiled graph is called from C++, not Python (a
+    4-17 % slower so: docs/speed.md). It is set around the first call only, the one that compiles, under
+    a lock: a patch of the global setting from several threads at once (a server's workers) could leave
+    it changed for the whole process. ``cpp_wrapper``: the compiled graph is called from C++, not Python (a
     streamed frame of the small model: 0.74 against 0.88 ms)."""
     from torch._inductor import config
 
@@ -556,7 +556,7 @@ class JLMTracker(ModelTracker):
         # The encoder's weights rounded to bf16 once, not by autocast on every frame (same numbers).
         self._encoder = bf16_weight_twin(self.model, "motion_net.transformer") if bf16 else self.model
         self.compile = bool(compile)
-        # (step, intra-op threads) -> its torch.compile, made on first use, shared by copies
+        # (step, intra-op threads, model) -> its torch.compile, made on first use, shared by copies
         self._compiled: _Compiled = _Compiled()
 
     def _encoder_call(self, steady: bool) -> Callable:
@@ -605,13 +605,10 @@ class JLMTracker(ModelTracker):
         self, obs: torch.Tensor, past: list[torch.Tensor]
     ) -> tuple[torch.Tensor, list[torch.Tensor]]:
         """A banded model's streaming step as one function, for ``torch.compile``: an observation (54,)
-        and a full past -> the pose (132,) float32 and the new past; the numbers of ``act``'s eager path."""
-        keep = self.model.config.temporal_band - 1
-        tokens = self.model.frame_tokens(obs[None, None])[0]
-        with autocast(self.device, self.bf16):
-            features, cache = self._encoder.encode_banded(tokens, past)
-        pose = self.model.regress(features.float())[0, -1].float()
-        return pose, [kv[kv.shape[0] - keep :] for kv in cache]
+        and a full past -> the pose (132,) float32 and the new past; ``act``'s eager path, written as one
+        call."""
+        pose, new_past = self._banded_poses(self.model.frame_tokens(obs[None, None])[0], past)
+        return pose[0, -1], new_past
 
     def _compiled_step(self) -> Callable:
         """:meth:`_banded_step` compiled for this thread count (:meth:`_encoder_call` says why) and this
