@@ -51,6 +51,11 @@ DTYPES = {
 PAPER_ROUNDS = ("fp32", "bf16", "bf16_compiled")
 
 
+def setting(dtype: str) -> dict[str, bool]:
+    """A setting's name (``fp32``, ``bf16``, ``bf16_compiled``, ...) -> :func:`make`'s keywords."""
+    return {"bf16": dtype.startswith("bf16"), "compile": dtype.endswith("_compiled")}
+
+
 def load_signals() -> tuple[np.ndarray, str]:
     data = shared_data_dir()
     path = None if data is None else data / "cmu-bvh" / "05_01.bvh"
@@ -142,7 +147,7 @@ def plain_layer(threads: int, repeats: int = 5) -> dict[str, float]:
 def paper_vs_plain(threads: int, s: np.ndarray, rounds: int = 8) -> dict[str, float]:
     """jlm:paper streaming and the stock layer interleaved (module docstring): medians over ``rounds``."""
     torch.set_num_threads(threads)
-    trackers = {d: make("jlm:paper", bf16=d != "fp32", compile=d == "bf16_compiled")[0] for d in PAPER_ROUNDS}
+    trackers = {d: make("jlm:paper", **setting(d))[0] for d in PAPER_ROUNDS}
     start = trackers["fp32"].window
     for t in trackers.values():
         t.reset()
@@ -192,8 +197,7 @@ def main() -> None:
             torch.set_num_threads(threads)
             fp32_poses = None
             for dtype in DTYPES.get(spec, DTYPES.get(spec.split(":")[0], ("fp32", "bf16"))):
-                bf16, compiled = dtype.startswith("bf16"), dtype.endswith("_compiled")
-                tracker, weights = make(spec, bf16=bf16, compile=compiled)
+                tracker, weights = make(spec, **setting(dtype))
                 start = max(tracker.window, 1)
                 if len(s) < start + n:
                     raise ValueError(f"bench signal has {len(s)} frames, {spec} needs {start + n}")
@@ -224,7 +228,7 @@ def main() -> None:
                         )
                         * 1e3
                     )
-                    name = "bf16_vs_fp32" if bf16 else "vs_fp32_eager"
+                    name = "bf16_vs_fp32" if setting(dtype)["bf16"] else "vs_fp32_eager"
                     entry[f"{name}_mm_mean"] = round(float(d.mean()), 3)
                     entry[f"{name}_mm_max"] = round(float(d.max()), 3)
                 results[f"{spec}/threads{threads}/{dtype}"] = entry
