@@ -35,6 +35,7 @@ Output of ``forward`` (the contract of ``policies.registration``): ``pose`` (B, 
 
 from __future__ import annotations
 
+import copy
 import threading
 from collections import deque
 from collections.abc import Callable, Sequence
@@ -482,7 +483,9 @@ class _Compiled(dict):
         return (_Compiled, ())
 
 
-def _frozen_compile(fn: Callable, threads: int, cpp_wrapper: bool = False) -> Callable:
+def _frozen_compile(
+    fn: Callable, threads: int, cpp_wrapper: bool = False, dynamic: Callable[..., None] | None = None
+) -> Callable:
     """``torch.compile(fn)`` with the weights frozen as constants, compiled for ``threads`` intra-op threads.
     Freezing is set as inductor's global setting, not as a ``torch.compile`` option: dynamo reads that
     setting while tracing to keep the parameters as constants, and given as an option it reaches inductor
@@ -490,10 +493,11 @@ def _frozen_compile(fn: Callable, threads: int, cpp_wrapper: bool = False) -> Ca
     4-17 % slower so: docs/speed.md). It is set around the first call only, the one that compiles, under
     a lock: a patch of the global setting from several threads at once (a server's workers) could leave
     it changed for the whole process. ``cpp_wrapper``: the compiled graph is called from C++, not Python (a
-    streamed frame of the small model: 0.74 against 0.88 ms)."""
+    streamed frame of the small model: 0.74 against 0.88 ms). Shapes are static, but for what ``dynamic``
+    marks (``torch._dynamo.mark_dynamic``) on the first call's arguments: one graph for any batch size."""
     from torch._inductor import config
 
-    compiled = torch.compile(fn, dynamic=False)
+    compiled = torch.compile(fn, dynamic=False if dynamic is None else None)
     options = {"freezing": True, "cpp.threads": threads, "cpp_wrapper": cpp_wrapper}
     lock, done = threading.Lock(), threading.Event()
 
@@ -501,11 +505,21 @@ def _frozen_compile(fn: Callable, threads: int, cpp_wrapper: bool = False) -> Ca
         if done.is_set():
             return compiled(*args, **kwargs)
         with lock, config.patch(options):
+            if dynamic is not None:
+                dynamic(*args, **kwargs)
             out = compiled(*args, **kwargs)
         done.set()
         return out
 
     return call
+
+
+def _batch_dims(obs: torch.Tensor, past: list[torch.Tensor]) -> None:
+    """The batched banded step's dynamic sizes: the streams (observations' first dimension, the pasts' third:
+    44 tokens per stream)."""
+    torch._dynamo.mark_dynamic(obs, 0)
+    for kv in past:
+        torch._dynamo.mark_dynamic(kv, 2)
 
 
 class JLMTracker(ModelTracker):
@@ -604,31 +618,39 @@ class JLMTracker(ModelTracker):
     def _banded_step(
         self, obs: torch.Tensor, past: list[torch.Tensor]
     ) -> tuple[torch.Tensor, list[torch.Tensor]]:
-        """A banded model's streaming step as one function, for ``torch.compile``: an observation (54,)
-        and a full past -> the pose (132,) float32 and the new past; ``act``'s eager path, written as one
-        call."""
-        pose, new_past = self._banded_poses(self.model.frame_tokens(obs[None, None])[0], past)
-        return pose[0, -1], new_past
+        """A banded model's streaming step as one function, for ``torch.compile``: observations (B, 54) of B
+        streams and their full pasts side by side -> the poses (B, 132) float32 and the new pasts; ``act``'s
+        (and ``act_batch``'s) eager path, written as one call."""
+        pose, new_past = self._banded_poses(self.model.frame_tokens(obs[:, None])[0], past)
+        return pose[:, -1], new_past
 
-    def _compiled_step(self) -> Callable:
+    def _compiled_step(self, batched: bool = False) -> Callable:
         """:meth:`_banded_step` compiled for this thread count (:meth:`_encoder_call` says why) and this
         model (copies that share it share the step; a copy with a model of its own compiles its own, since
-        the weights are frozen into the step), its graph called from C++."""
-        key = ("banded_step", torch.get_num_threads(), id(self.model))
+        the weights are frozen into the step), its graph called from C++: for one stream (``act``, every
+        size static), or ``batched``, for any number of streams from two (``act_batch``; dynamo
+        specialises a size of 1, so one stream keeps its own graph)."""
+        key = ("banded_step", torch.get_num_threads(), id(self.model)) + (("batch",) if batched else ())
         if key not in self._compiled:
-            self._compiled[key] = _frozen_compile(self._banded_step, key[1], cpp_wrapper=True)
+            self._compiled[key] = _frozen_compile(
+                self._banded_step, key[1], cpp_wrapper=True, dynamic=_batch_dims if batched else None
+            )
         return self._compiled[key]
 
-    def warm_up(self, observation: np.ndarray | None = None) -> None:
-        """Compile the steady step now rather than on a stream's first full frame (``compile=True``; else
-        nothing): streams ``window + 1`` copies of ``observation`` (default: a T-pose's signal), then
-        resets. ``jlm-env serve --compile`` calls it before it listens."""
+    def warm_up(self, observation: np.ndarray | None = None, batched: bool = True) -> None:
+        """Compile the steady steps now rather than on a stream's first full frame (``compile=True``; else
+        nothing): streams ``window + 1`` copies of ``observation`` (default: a T-pose's signal), and for a
+        banded model also two copies of the tracker side by side (``act_batch``'s step, unless not
+        ``batched``), then resets. ``jlm-env serve --compile`` calls it before it listens."""
         if not self.compile:
             return
         if observation is None:
             observation = rest_observation(Skeleton.smpl(self.model.config.body).offsets)
         for _ in range(self.window + 1):
             self.act(observation)
+        if batched and self.banded:
+            other = copy.deepcopy(self, {id(self.model): self.model})  # shares the model and the steps
+            self.act_batch([self, other], np.stack([observation] * 2))
         self.reset()
 
     def _banded_poses(
@@ -659,8 +681,8 @@ class JLMTracker(ModelTracker):
                 # contiguous: a past left by act_batch is a view into the batch's cache, whose strides
                 # would not match the compiled step's guards (a recompile, seconds, mid-stream)
                 past = [kv.contiguous() for kv in self._past]
-                pose, self._past = self._compiled_step()(obs.to(self.device), past)
-                return pose.cpu().numpy()
+                pose, self._past = self._compiled_step()(obs[None].to(self.device), past)
+                return pose[0].cpu().numpy()
             tokens = self._frame_tokens(obs[None])
             if self.banded:
                 pose, self._past = self._banded_poses(tokens[None], self._past)
@@ -713,23 +735,28 @@ class JLMTracker(ModelTracker):
         out: np.ndarray,
     ) -> np.ndarray:
         """``act_batch`` of banded models: histories primed stream by stream, then one step for each group
-        of streams whose past holds the same number of frames (all of them, once past k - 1 frames)."""
+        of streams whose past holds the same number of frames (all of them, once past k - 1 frames). With
+        ``compile``, a group with full pasts takes the compiled step (batched for two streams or more)."""
         for s, h in zip(streams, histories, strict=True):
             if h is not None:
                 s.prime(h)
+        by_length: dict[int, list[int]] = {}
+        for i, s in enumerate(streams):
+            by_length.setdefault(0 if s._past is None else s._past[0].shape[0], []).append(i)
+        steady = self.model.config.temporal_band - 1
         with torch.inference_mode():
-            tokens = self._frame_tokens(torch.from_numpy(np.concatenate(obs)))[:, None]
-            by_length: dict[int, list[int]] = {}
-            for i, s in enumerate(streams):
-                by_length.setdefault(0 if s._past is None else s._past[0].shape[0], []).append(i)
             for length, rows in by_length.items():
+                x = torch.from_numpy(np.concatenate([obs[i] for i in rows])).to(self.device)
                 past = None
-                if length:  # the streams' caches side by side: (m, 2, len(rows) * 44, D)
+                if length:  # the streams' caches side by side: (m, 2, len(rows) * 44, D), contiguous
                     past = [
                         torch.cat(level, 2) for level in zip(*(streams[i]._past for i in rows), strict=True)
                     ]
-                pose, new_past = self._banded_poses(tokens[rows], past)
-                out[rows] = pose[:, -1].numpy()
+                if self.compile and length == steady:
+                    pose, new_past = self._compiled_step(batched=len(rows) > 1)(x, past)
+                else:
+                    pose, new_past = self._banded_step(x, past)
+                out[rows] = pose.cpu().numpy()
                 n = NUM_TOKENS - 1
                 for b, i in enumerate(rows):
                     streams[i]._past = [kv[:, :, b * n : (b + 1) * n] for kv in new_past]

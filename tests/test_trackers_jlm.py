@@ -364,11 +364,12 @@ def test_banded_streaming_equals_predict_prime_batch_and_forward(first_spatial_c
 
 @pytest.mark.skipif(shutil.which("g++") is None, reason="torch.compile's inductor needs a C++ compiler")
 def test_compiled_streaming_gives_the_eager_poses() -> None:
-    """``compile=True``: the steady step (a full past) compiled whole, the same poses as eager; the growing
-    start stays eager. The weights are frozen: inductor packs the matrix products for oneDNN, which it does
-    only for frozen weights (its own counter says so). ``warm_up`` compiles ahead and leaves the tracker
-    reset; copies sharing the model (a server's sessions) share the compiled step, a pickled one does
-    not."""
+    """``compile=True``: the steady step (a full past) compiled whole, the same poses as eager, for one
+    stream (``act``) and for several at once (``act_batch``: one graph for any number of streams); the
+    growing start stays eager. The weights are frozen: inductor packs the matrix products for oneDNN,
+    which it does only for frozen weights (its own counter says so). ``warm_up`` compiles both ahead and
+    leaves the tracker reset; copies sharing the model (a server's sessions) share the compiled steps, and
+    batches of any size mixed with lone frames compile nothing more; a pickled copy shares nothing."""
     import copy
     import pickle
 
@@ -382,22 +383,32 @@ def test_compiled_streaming_gives_the_eager_poses() -> None:
     counters.clear()
     tracker.warm_up()
     key = ("banded_step", torch.get_num_threads(), id(model))
-    assert set(tracker._compiled) == {key} and tracker._past is None  # compiled, then reset
+    assert set(tracker._compiled) == {key, key + ("batch",)} and tracker._past is None  # compiled, reset
     if torch.backends.mkldnn.is_available():
         assert counters["inductor"]["mkldnn_linear_weight_pack_matcher_count"] > 0, dict(counters)
     session = copy.deepcopy(tracker, {id(model): model})
     compiled = np.stack([session.act(f) for f in s])
     assert np.allclose(compiled, eager, atol=1e-5), np.abs(compiled - eager).max()
-    assert session._compiled is tracker._compiled and len(tracker._compiled) == 1
+    assert session._compiled is tracker._compiled and len(tracker._compiled) == 2
     graphs = counters["stats"]["unique_graphs"]
-    streams = [copy.deepcopy(tracker, {id(model): model}) for _ in range(3)]
-    for t in range(12):  # full pasts, then a batch (its views as pasts), then lone frames again
-        if t % 4 == 2:
-            tracker.act_batch(streams, s[t : t + 1].repeat(3, 0))
+    batched, calls = tracker._compiled[key + ("batch",)], []
+    tracker._compiled[key + ("batch",)] = lambda obs, past: calls.append(len(obs)) or batched(obs, past)
+    # four streams, each at its own place in the clip: batches of 4, 3 and 2 and lone frames, against
+    # the same streams run eagerly
+    same = [copy.deepcopy(tracker, {id(model): model}) for _ in range(4)]
+    twins = [JLMTracker(model) for _ in range(4)]
+    for t in range(12):  # the pasts fill in 8 frames; then a full batch, smaller ones, lone frames
+        rows = [0, 1, 2, 3] if t % 4 in (0, 1) else [0, 2, 3] if t % 4 == 2 else [1]
+        rows = rows if t < 11 else [2, 3]
+        obs = np.stack([s[t + 3 * k] for k in rows])
+        if len(rows) > 1:
+            got = tracker.act_batch([same[k] for k in rows], obs)
+            want = plain.act_batch([twins[k] for k in rows], obs)
         else:
-            for stream in streams:
-                stream.act(s[t])
+            got, want = same[rows[0]].act(obs[0])[None], twins[rows[0]].act(obs[0])[None]
+        assert np.allclose(got, want, atol=1e-5), (t, np.abs(got - want).max())
     assert counters["stats"]["unique_graphs"] == graphs  # nothing was compiled again
+    assert {2, 3, 4} <= set(calls)  # the batches with full pasts took the batched graph
     assert pickle.loads(pickle.dumps(tracker))._compiled == {}
 
 
