@@ -16,8 +16,9 @@ and onnxruntime against PyTorch per frame (docs/live.md).
   period apart (out of step, as independent headsets are: a frame is batched only with those that
   arrived while the server was busy). PyTorch also with ``--workers 1`` (``*_workers1``: the batch in a
   worker thread, the event loop reading and sending meanwhile, the two taking the GIL from each other).
-``pytorch_compiled``: the same PyTorch tracker served with ``--compile`` (its streaming step compiled at
-startup, shared by the sessions), in every case the plain one runs in but ``_workers1``.
+``pytorch_compiled``: the same PyTorch tracker served with ``--compile`` (its streaming steps, one stream
+and a batch of streams, compiled at startup and shared by the sessions), in every case the plain one runs
+in but ``_workers1``; ``tracker_ms`` has its ``act`` and its batch of four too.
 ``four_clients_60hz_floor_tpose``: the four clients in step against ``tpose``, a tracker that costs
 nothing, as a control: what it misses is the machine's (and the measuring client's), not a tracker's
 (``four_clients_60hz_staggered_floor_tpose``: the same, staggered).
@@ -161,6 +162,7 @@ def main() -> None:
         compiled = make_tracker("jlm", compile=True)
         compiled.warm_up()
         results["tracker_ms"]["pytorch_compiled"] = per_frame_ms(compiled, signals)
+        results["tracker_ms"]["pytorch_compiled_batch4"] = per_batch_ms(compiled, signals)
         # the measuring client too: its full collections over torch's and the export's objects stopped
         # all four streams for up to 256 ms, whose frames then came in a burst (docs/live.md, "Pauses")
         gc.collect()

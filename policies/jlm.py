@@ -527,12 +527,13 @@ class JLMTracker(ModelTracker):
     41 for ``paper``, 21 for ``small``; growing windows at the start as the released evaluation does; a
     banded model's is its receptive field, ``AvatarJLM.context_frames``, and its cache each temporal
     layer's keys and values). Keyword arguments as :class:`~policies.base.ModelTracker` (``bf16=True``: the
-    encoder under bf16 autocast). ``compile=True``: the steady streaming step (one stream, a full window or
-    a full past, so fixed shapes) runs through ``torch.compile`` (inductor, the weights frozen as
-    constants): a banded model's whole step (tokens, encoder, pose), a windowed model's encoder. It is
-    compiled on the first such frame (10 to 30 s; :meth:`warm_up` does it ahead), and copies of the tracker
-    share it. The growing start, ``predict`` and ``act_batch`` stay eager. It needs a C++ compiler;
-    docs/speed.md has what it gains."""
+    encoder under bf16 autocast). ``compile=True``: the steady streaming step (a full window or a full
+    past) runs through ``torch.compile`` (inductor, the weights frozen as constants): a banded model's whole
+    step (tokens, encoder, pose), for one stream (``act``) and for several (``act_batch``, one graph for any
+    number of streams), a windowed model's encoder for one stream. Each is compiled on its first such frame
+    (10 to 50 s; :meth:`warm_up` does them ahead), and copies of the tracker share them. The growing start
+    and ``predict`` stay eager. It needs a C++ compiler; docs/speed.md and docs/live.md have what it
+    gains."""
 
     def __init__(
         self,

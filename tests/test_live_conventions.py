@@ -113,3 +113,17 @@ def test_fast_quaternions_match_the_core():
     q = rotations.matrix_to_quat(R)
     assert np.allclose(matrix_to_quat(R), q, atol=1e-12)
     assert np.allclose(quat_to_matrix(q), R, atol=1e-12)
+
+
+@pytest.mark.parametrize("name", list(CONVENTIONS))
+def test_folded_conversions_equal_the_step_by_step_ones(name):
+    """The live fast paths (one linear map each) give the numbers of the conversions they fold."""
+    c = get_convention(name)
+    R = random_rotations(66, 9)
+    wire = c.matrix_to_quat(R[:3])
+    assert np.allclose(c.device_rotations_in(wire), c.rotation_in(c.quat_to_matrix(wire)), atol=1e-14)
+    local = R.reshape(3, 22, 3, 3)
+    step_by_step = c.matrix_to_quat(
+        np.concatenate([c.rotation_out(local[:, :1]), c.local_rotation_out(local[:, 1:])], axis=1)
+    )
+    assert np.allclose(c.body_quats_out(local), step_by_step, atol=1e-14)

@@ -160,3 +160,26 @@ def test_finishing_a_batch_of_sessions_equals_finishing_each():
                     assert np.allclose(a, b, atol=1e-12)
                 assert np.allclose(one.joints, r.joints, atol=1e-12)
     assert got[0].body is not None and got[3].body is None
+
+
+def test_fast_body_maths_equal_the_library_functions() -> None:
+    """The session's restatements, written for a few bodies per call, give the library's numbers: the
+    pose's rotations (``pose_to_rotations``), forward kinematics (``skeleton.forward_kinematics``) and the
+    54 numbers (``encode_tracker_poses``)."""
+    from jlm_env.live import session as S
+    from jlm_env.pose import pose_to_rotations
+    from jlm_env.signals import encode_tracker_poses
+    from jlm_env.skeleton import forward_kinematics
+
+    rng = np.random.default_rng(4)
+    poses = rng.normal(size=(5, 132))
+    local = pose_to_rotations(poses)
+    assert np.allclose(S._pose_rotations(poses), local, atol=1e-15)
+    degenerate = poses.copy()
+    degenerate[1, :6] = 0.0  # a zero column: the library's fallback
+    assert np.array_equal(S._pose_rotations(degenerate), pose_to_rotations(degenerate))
+    joints, _ = forward_kinematics(local, None, OFFSETS)
+    assert np.allclose(np.swapaxes(S._joint_positions(local, OFFSETS), 0, 1), joints, atol=1e-14)
+    rotations, positions = local[:4, :3], rng.normal(size=(4, 3, 3))
+    samples = [S._Sample(0.0, r, p) for r, p in zip(rotations, positions, strict=True)]
+    assert np.array_equal(S._tracker_signals(samples), encode_tracker_poses(rotations, positions))

@@ -9,6 +9,7 @@ naming what is wrong and changes nothing else.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 from dataclasses import dataclass
@@ -73,6 +74,9 @@ def _reject_constant(name: str) -> float:
     raise ProtocolError(f"non-finite number {name}: JSON numbers must be finite")
 
 
+_DECODER = json.JSONDecoder(parse_constant=_reject_constant)
+
+
 def _number(value: Any, where: str) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise ProtocolError(f"{where}: expected a number, got {json.dumps(value)[:40]}")
@@ -81,7 +85,27 @@ def _number(value: Any, where: str) -> float:
     return float(value)
 
 
-def _vector(value: Any, n: int, where: str, what: str) -> np.ndarray:
+#: The types ``json`` gives a JSON number (``bool`` is not one: ``type(True)`` is ``bool``).
+_NUMBER_TYPES = frozenset((int, float))
+
+
+def _finite_numbers(value: list) -> bool:
+    """Whether every item is a finite int or float, in two C-level passes (a frame has 21 such numbers:
+    checking each by :func:`_number` cost more than parsing the JSON). A finite sum means finite items;
+    an overflowing sum or a huge int only sends the caller to the item-by-item check."""
+    if not set(map(type, value)) <= _NUMBER_TYPES:
+        return False
+    try:
+        return math.isfinite(sum(value))
+    except OverflowError:
+        return False
+
+
+def _vector(value: Any, n: int, where: str, key: str, what: str) -> np.ndarray:
+    """``n`` finite numbers as (n,) floats, or an error naming ``where.key`` (and the item)."""
+    if type(value) is list and len(value) == n and _finite_numbers(value):
+        return np.array(value, dtype=np.float64)
+    where = f"{where}.{key}"  # only on the way to an error: a frame's fields cost no formatting
     if not isinstance(value, list) or len(value) != n:
         got = f"{len(value)} items" if isinstance(value, list) else json.dumps(value)[:40]
         raise ProtocolError(f"{where}: expected {n} numbers {what}, got {got}")
@@ -94,7 +118,30 @@ def _check_fields(obj: dict[str, Any], allowed: tuple[str, ...], where: str) -> 
         raise ProtocolError(f"{where}: unknown field {unknown[0]!r} (fields: {', '.join(allowed)})")
 
 
+def _plain_pose(value: Any) -> DevicePose | None:
+    """A tracked pose as clients send nearly every one, in one go: exactly ``position`` (3 numbers) and
+    ``orientation`` (4, of norm within 10 % of 1), all finite. None for anything else, which
+    :func:`_pose` checks field by field (for its error, or a pose in another form)."""
+    if type(value) is not dict or len(value) != 2:
+        return None
+    position, orientation = value.get("position"), value.get("orientation")
+    if type(position) is not list or type(orientation) is not list:
+        return None
+    numbers = position + orientation
+    if len(position) != 3 or len(numbers) != 7 or not _finite_numbers(numbers):
+        return None
+    both = np.array(numbers, dtype=np.float64)
+    q = both[3:]
+    norm = math.sqrt(q.dot(q))
+    if not 0.9 <= norm <= 1.1:
+        return None
+    return DevicePose(both[:3], q if norm == 1.0 else q / norm)
+
+
 def _pose(value: Any, where: str, may_be_lost: bool) -> DevicePose:
+    plain = _plain_pose(value)
+    if plain is not None:
+        return plain
     if not isinstance(value, dict):
         raise ProtocolError(f"{where}: expected an object with position and orientation")
     _check_fields(value, _POSE_FIELDS if may_be_lost else _POSE_FIELDS[:2], where)
@@ -106,12 +153,12 @@ def _pose(value: Any, where: str, may_be_lost: bool) -> DevicePose:
     for key in ("position", "orientation"):
         if key not in value:
             raise ProtocolError(f"{where}: missing field {key!r}")
-    position = _vector(value["position"], 3, f"{where}.position", "[x, y, z] (metres)")
-    q = _vector(value["orientation"], 4, f"{where}.orientation", "(a unit quaternion)")
-    norm = float(np.linalg.norm(q))
+    position = _vector(value["position"], 3, where, "position", "[x, y, z] (metres)")
+    q = _vector(value["orientation"], 4, where, "orientation", "(a unit quaternion)")
+    norm = math.sqrt(q.dot(q))  # np.linalg.norm's own sum for a vector, without its checks
     if not 0.9 <= norm <= 1.1:
         raise ProtocolError(f"{where}.orientation: quaternion norm {norm:.3g} is not 1 (a unit quaternion)")
-    return DevicePose(position, q / norm, tracked)
+    return DevicePose(position, q if norm == 1.0 else q / norm, tracked)
 
 
 def parse_message(text: str | bytes) -> Message:
@@ -119,7 +166,12 @@ def parse_message(text: str | bytes) -> Message:
     if isinstance(text, bytes):
         raise ProtocolError("binary message: the protocol is JSON text messages")
     try:
-        obj = json.loads(text, parse_constant=_reject_constant)
+        # one decoder for all messages (json.loads builds one per call when given parse_constant); a
+        # non-str or a BOM takes json.loads, for its own errors
+        if type(text) is str and not text.startswith("\ufeff"):
+            obj = _DECODER.decode(text)
+        else:
+            obj = json.loads(text, parse_constant=_reject_constant)
     except json.JSONDecodeError as err:
         raise ProtocolError(f"not JSON: {err}") from None
     if not isinstance(obj, dict):
@@ -188,6 +240,36 @@ def _rounded(x: np.ndarray) -> list:
     return np.round(np.asarray(x, dtype=np.float64), REPLY_DIGITS).tolist()
 
 
+_BODY_FIELDS = ("root_position", "rotations", "positions")
+
+
+def _nested_format(shape: tuple[int, ...]) -> str:
+    """A %-format writing an array of ``shape`` as json.dumps writes its nested lists, each number with
+    ``REPLY_DIGITS`` decimals."""
+    if not shape:
+        return f"%.{REPLY_DIGITS}f"
+    return "[" + ", ".join([_nested_format(shape[1:])] * shape[0]) + "]"
+
+
+@functools.lru_cache(maxsize=16)
+def _body_format(shapes: tuple[tuple[int, ...], ...]) -> str:
+    """The body fields of a reply, after its other fields, for arrays of these shapes."""
+    parts = [f'"{key}": {_nested_format(shape)}' for key, shape in zip(_BODY_FIELDS, shapes, strict=True)]
+    return ", " + ", ".join(parts) + "}"
+
+
+def _body_text(head: str, body: tuple[np.ndarray, np.ndarray, np.ndarray]) -> str | None:
+    """``head`` (the reply's other fields as JSON) with the body's fields added: the numbers rounded in
+    one call and written by one %-format, not one float repr each (the same values as json.dumps of the
+    rounded lists; a number can read 0.500000 instead of 0.5). None for a non-finite number (json.dumps
+    writes those)."""
+    arrays = [np.asarray(x, dtype=np.float64) for x in body]
+    numbers = np.round(np.concatenate([a.ravel() for a in arrays]), REPLY_DIGITS)
+    if not np.isfinite(numbers).all():
+        return None
+    return head[:-1] + _body_format(tuple(a.shape for a in arrays)) % tuple(numbers.tolist())
+
+
 def body_message(
     seq: int | None,
     time: float,
@@ -209,10 +291,15 @@ def body_message(
         "hands": list(hands),
         "event": event,
     }
-    if body is not None:
+    head = json.dumps(obj)
+    if body is None:
+        return head
+    text = _body_text(head, body)
+    if text is None:
         root, quats, positions = body
         obj.update(root_position=_rounded(root), rotations=_rounded(quats), positions=_rounded(positions))
-    return json.dumps(obj)
+        text = json.dumps(obj)
+    return text
 
 
 def is_frame(text: str | bytes) -> bool:

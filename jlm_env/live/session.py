@@ -25,10 +25,9 @@ import numpy as np
 from jlm_env.data.resample import slerp_quaternions
 from jlm_env.live.conventions import Convention, matrix_to_quat, quat_to_matrix
 from jlm_env.live.protocol import DEVICES, Frame
-from jlm_env.pose import pose_to_rotations
+from jlm_env.pose import POSE_DIM, pose_to_rotations
 from jlm_env.rotations import Y_UP_TO_Z_UP
-from jlm_env.signals import encode_tracker_poses
-from jlm_env.skeleton import HEAD, forward_kinematics
+from jlm_env.skeleton import HEAD, NUM_JOINTS, PARENTS
 from jlm_env.trackers import Tracker, check_observation, check_signals
 
 #: Two times closer than this (s) are the same instant (timestamps on the grid up to rounding).
@@ -103,6 +102,25 @@ class Step:
     history: np.ndarray | None = None
 
 
+def _scatter(rows: np.ndarray, tracked: list[int]) -> np.ndarray:
+    """The tracked devices' rows in a (3, ...) array of all three (the others left to be filled)."""
+    out = np.empty((3,) + rows.shape[1:])
+    out[tracked] = rows
+    return out
+
+
+def _tracker_signals(samples: list[_Sample]) -> np.ndarray:
+    """(T - 1, 54) float32 tracker signal of T grid frames: ``jlm_env.signals.encode_tracker_poses`` (the
+    54 layout of docs/conventions.md section 3) in fewer numpy calls; the same numbers."""
+    rotations = np.array([s.rotations for s in samples])  # (T, 3, 3, 3)
+    positions = np.array([s.positions for s in samples])  # (T, 3, 3)
+    now, n = rotations[1:], len(samples) - 1
+    deltas = np.swapaxes(rotations[:-1], -1, -2) @ now  # R(t-1)^T R(t)
+    six_d = [np.swapaxes(r, -1, -2)[..., :2, :].reshape(n, 18) for r in (now, deltas)]  # columns 0, 1
+    moves = (positions[1:] - positions[:-1]).reshape(n, 9)
+    return np.concatenate(six_d + [positions[1:].reshape(n, 9), moves], -1, dtype=np.float32)
+
+
 def heading_frame(head_rotation: np.ndarray) -> np.ndarray:
     """The rotation about z taking x onto the head's forward direction (its joint z axis) in the ground
     plane."""
@@ -136,7 +154,9 @@ class Session:
         self._grid_index = 0
         self._start = 0.0
         self._local: np.ndarray | None = None  # (22, 3, 3) pose of the newest grid frame
-        # hand -> its last tracked (rotation, position) in the head's heading frame
+        # hand -> the rotations (3, 3, 3) and positions (3, 3) of the frame it was last tracked in, and
+        # its row there; and, once worked out (_held_pose), that pose in the head's heading frame
+        self._tracked_at: dict[str, tuple[np.ndarray, np.ndarray, int]] = {}
         self._held: dict[str, tuple[np.ndarray, np.ndarray]] = {}
 
     # ---------------------------------------------------------------------------------------- input
@@ -145,23 +165,36 @@ class Session:
         """The frame's head and wrists in ours, a lost hand held (module docstring)."""
         poses = [getattr(frame, name) for name in DEVICES]
         tracked = [k for k, pose in enumerate(poses) if pose.tracked]
-        rotations, positions = np.empty((3, 3, 3)), np.empty((3, 3))
         c = self.convention
-        rotations[tracked] = c.rotation_in(
-            c.quat_to_matrix(np.stack([poses[k].orientation for k in tracked]))
-        )
-        positions[tracked] = c.position_in(np.stack([poses[k].position for k in tracked]))
-        heading = heading_frame(rotations[0])
+        rotations = c.device_rotations_in(np.array([poses[k].orientation for k in tracked]))
+        positions = c.position_in(np.array([poses[k].position for k in tracked]))
+        if len(tracked) < len(poses):
+            rotations, positions = _scatter(rotations, tracked), _scatter(positions, tracked)
         status = []
+        heading = None
         for k, name in ((1, "left"), (2, "right")):
             if poses[k].tracked:
-                self._held[name] = (heading.T @ rotations[k], heading.T @ (positions[k] - positions[0]))
+                self._tracked_at[name] = (rotations, positions, k)
+                self._held.pop(name, None)
                 status.append("tracked")
                 continue
-            rel_r, rel_p = self._held.get(name, (NOMINAL_HAND_ROTATION[name], NOMINAL_HAND_POSITION[name]))
-            status.append("held" if name in self._held else "nominal")
+            status.append("held" if name in self._tracked_at else "nominal")
+            rel_r, rel_p = self._held_pose(name)
+            heading = heading_frame(rotations[0]) if heading is None else heading
             rotations[k], positions[k] = heading @ rel_r, positions[0] + heading @ rel_p
         return _Sample(frame.time, rotations, positions), (status[0], status[1])
+
+    def _held_pose(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        """Where a lost hand is held: its last tracked (rotation, position) in the head's heading frame of
+        that frame, or the nominal pose. Worked out when the hand is first lost, not on every tracked
+        frame (a frame with both hands tracked computes no heading)."""
+        if name not in self._held:
+            if name not in self._tracked_at:
+                return NOMINAL_HAND_ROTATION[name], NOMINAL_HAND_POSITION[name]
+            rotations, positions, k = self._tracked_at[name]
+            heading = heading_frame(rotations[0])
+            self._held[name] = (heading.T @ rotations[k], heading.T @ (positions[k] - positions[0]))
+        return self._held[name]
 
     def _grid_samples(self, new: _Sample) -> list[_Sample]:
         """The grid frames in (last, new], interpolated between the two frames."""
@@ -215,12 +248,12 @@ class Session:
         self._last = sample
         if not grid:
             return Step(frame, sample, hands, event)
-        seq = [self._grid] + grid
-        signals = encode_tracker_poses(
-            np.stack([g.rotations for g in seq]), np.stack([g.positions for g in seq])
-        )
-        observation = check_observation(signals[-1])
-        history = check_signals(signals[:-1]) if len(signals) > 1 else None
+        signals = _tracker_signals([self._grid] + grid)
+        observation, history = signals[-1], signals[:-1] if len(signals) > 1 else None
+        if not np.isfinite(signals).all():  # the checks' errors name the bad row (a finite one passes)
+            check_observation(observation)
+            if history is not None:
+                check_signals(history)
         self._grid, self._grid_index = grid[-1], self._grid_index + len(grid)
         return Step(frame, sample, hands, event, observation, history)
 
@@ -230,18 +263,81 @@ class Session:
         return finish_all([self], [step], [pose])[0]
 
 
+#: ``jlm_env.rotations.rot6d_to_matrix``'s threshold: columns shorter than this take its fallback.
+_GRAM_SCHMIDT_EPS = 1e-8
+
+
+def _pose_rotations(poses: np.ndarray) -> np.ndarray:
+    """(B, 132) tracker poses -> (B, 22, 3, 3) local rotations by Gram-Schmidt:
+    ``jlm_env.pose.pose_to_rotations`` in fewer numpy calls, the same numbers. A batch with a degenerate
+    6D (a zero or parallel column, or a non-finite number) takes ``pose_to_rotations`` for its fallback."""
+    if poses.ndim != 2 or poses.shape[1] != POSE_DIM:
+        return pose_to_rotations(poses)  # its error
+    six_d = poses.reshape(len(poses), NUM_JOINTS, 6)
+    a1, a2 = six_d[..., :3], six_d[..., 3:]
+    n1 = np.sqrt(np.add.reduce(a1 * a1, axis=-1, keepdims=True))
+    b1 = a1 / n1
+    a2 = a2 - np.add.reduce(b1 * a2, axis=-1, keepdims=True) * b1
+    n2 = np.sqrt(np.add.reduce(a2 * a2, axis=-1, keepdims=True))
+    if not (n1.min() > _GRAM_SCHMIDT_EPS and n2.min() > _GRAM_SCHMIDT_EPS):
+        return pose_to_rotations(poses)
+    b2 = a2 / n2
+    out = np.empty(six_d.shape[:-1] + (3, 3))
+    out[..., 0], out[..., 1], out[..., 2] = b1, b2, _cross(b1, b2)
+    return out
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(..., 3) cross products, each component as ``np.cross`` computes it (``a1 b2 - a2 b1``, ...)."""
+    return a.take([1, 2, 0], -1) * b.take([2, 0, 1], -1) - a.take([2, 0, 1], -1) * b.take([1, 2, 0], -1)
+
+
+def _tree_levels(parents: tuple[int, ...]) -> list[tuple[int, int, np.ndarray, bool]]:
+    """The joints in runs ``start:stop`` whose parents all come before ``start`` (the SMPL tree: 7 runs
+    of its 21 joints), with the runs' parents and whether a run holds a parent (else its rotations are
+    not needed for positions): forward kinematics is then one product per run."""
+    runs, start = [], 1
+    for j in range(2, len(parents) + 1):
+        if j == len(parents) or parents[j] >= start:
+            has_child = any(start <= p < j for p in parents)
+            runs.append((start, j, np.array(parents[start:j]), has_child))
+            start = j
+    return runs
+
+
+_LEVELS = _tree_levels(PARENTS)
+_PARENTS = np.array(PARENTS[1:])
+
+
+def _joint_positions(local: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    """(B, 22, 3, 3) local rotations and (22, 3) rest offsets -> joint positions (22, B, 3), pelvis at
+    the origin: ``jlm_env.skeleton.forward_kinematics`` one run of joints at a time (the same products,
+    so the same numbers) instead of one joint at a time."""
+    loc = np.ascontiguousarray(np.swapaxes(local, 0, 1))  # joint-major: contiguous per-joint slices
+    glob = np.empty_like(loc)
+    glob[0] = loc[0]
+    for start, stop, parents, has_child in _LEVELS:
+        if has_child:
+            glob[start:stop] = glob.take(parents, axis=0) @ loc[start:stop]
+    steps = (glob.take(_PARENTS, axis=0) @ offsets[1:, None, :, None])[..., 0]  # each joint from its parent
+    pos = np.empty(loc.shape[:2] + (3,))
+    pos[0] = 0.0
+    for start, stop, parents, _ in _LEVELS:
+        pos[start:stop] = pos.take(parents, axis=0) + steps[start - 1 : stop - 1]
+    return pos
+
+
 def place_bodies(
     convention: Convention, local: np.ndarray, offsets: np.ndarray, heads: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Bodies (B, 22, 3, 3) local rotations placed by head alignment on ``heads`` (B, 3), in ours, ->
     in ``convention``: root positions (B, 3), wire quaternions (B, 22, 4: the root's global rotation, then
     the local ones) and joint positions (B, 22, 3); and the joint positions in ours (B, 22, 3)."""
-    joints, glob = forward_kinematics(local, None, offsets)  # pelvis at the origin
-    root = heads - joints[:, HEAD]  # head alignment (jlm_env.pose.head_aligned_translation)
-    joints = joints + root[:, None]
+    joints = _joint_positions(local, np.asarray(offsets, dtype=np.float64))  # pelvis at the origin
+    root = heads - joints[HEAD]  # head alignment (jlm_env.pose.head_aligned_translation)
+    joints = np.swapaxes(joints + root, 0, 1)
     c = convention
-    rotations = np.concatenate([c.rotation_out(glob[:, :1]), c.local_rotation_out(local[:, 1:])], axis=1)
-    return c.position_out(root), c.matrix_to_quat(rotations), c.position_out(joints), joints
+    return c.position_out(root), c.body_quats_out(local), c.position_out(joints), joints
 
 
 def finish_all(sessions: list[Session], steps: list[Step], poses: list[np.ndarray | None]) -> list[Reply]:
@@ -250,7 +346,7 @@ def finish_all(sessions: list[Session], steps: list[Step], poses: list[np.ndarra
     a convention and a body, not one per session."""
     given = [i for i, pose in enumerate(poses) if pose is not None]
     if given:
-        local = pose_to_rotations(np.stack([np.asarray(poses[i], dtype=np.float64) for i in given]))
+        local = _pose_rotations(np.array([poses[i] for i in given], dtype=np.float64))
         for i, rotations in zip(given, local, strict=True):
             sessions[i]._local = rotations
     groups: dict[tuple[str, bytes], list[int]] = {}
@@ -260,9 +356,9 @@ def finish_all(sessions: list[Session], steps: list[Step], poses: list[np.ndarra
     bodies: dict[int, tuple[tuple[np.ndarray, np.ndarray, np.ndarray], np.ndarray]] = {}
     for rows in groups.values():
         first = sessions[rows[0]]
-        heads = np.stack([steps[i].sample.positions[0] for i in rows])
+        heads = np.array([steps[i].sample.positions[0] for i in rows])
         placed = place_bodies(
-            first.convention, np.stack([sessions[i]._local for i in rows]), first.offsets, heads
+            first.convention, np.array([sessions[i]._local for i in rows]), first.offsets, heads
         )
         for b, i in enumerate(rows):
             bodies[i] = ((placed[0][b], placed[1][b], placed[2][b]), placed[3][b])
