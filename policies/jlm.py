@@ -483,6 +483,12 @@ class _Compiled(dict):
         return (_Compiled, ())
 
 
+#: How a compiled step runs after its compilation: an input its graph does not fit runs eagerly instead
+#: of compiling again, mid-stream, for seconds (a server would stall: docs/live.md, "Sessions and load").
+#: The tests set "fail_on_recompile", to learn of any such input.
+STEADY_STANCE = "eager_on_recompile"
+
+
 def _frozen_compile(
     fn: Callable, threads: int, cpp_wrapper: bool = False, dynamic: Callable[..., None] | None = None
 ) -> Callable:
@@ -492,9 +498,12 @@ def _frozen_compile(
     only, which then finds none to freeze (the matrix products stay unpacked ``addmm``; jlm:paper bf16 ran
     4-17 % slower so: docs/speed.md). It is set around the first call only, the one that compiles, under
     a lock: a patch of the global setting from several threads at once (a server's workers) could leave
-    it changed for the whole process. ``cpp_wrapper``: the compiled graph is called from C++, not Python (a
-    streamed frame of the small model: 0.74 against 0.88 ms). Shapes are static, but for what ``dynamic``
-    marks (``torch._dynamo.mark_dynamic``) on the first call's arguments: one graph for any batch size."""
+    it changed for the whole process. Later calls run under :data:`STEADY_STANCE`. ``cpp_wrapper``: the
+    compiled graph is called from C++, not Python (a streamed frame of the small model: 0.74 against 0.88
+    ms). Shapes are static, but for what ``dynamic`` marks (``torch._dynamo.mark_dynamic``) on the first
+    call's arguments: one graph for any batch size. Steps compiled from one function share dynamo's cache
+    of its code, each graph told apart by its guards (sizes, and whether a tensor was made in inference
+    mode), so every caller makes its inputs alike."""
     from torch._inductor import config
 
     compiled = torch.compile(fn, dynamic=False if dynamic is None else None)
@@ -503,7 +512,8 @@ def _frozen_compile(
 
     def call(*args: Any, **kwargs: Any) -> Any:
         if done.is_set():
-            return compiled(*args, **kwargs)
+            with torch.compiler.set_stance(STEADY_STANCE):
+                return compiled(*args, **kwargs)
         with lock, config.patch(options):
             if dynamic is not None:
                 dynamic(*args, **kwargs)
@@ -745,9 +755,14 @@ class JLMTracker(ModelTracker):
         for i, s in enumerate(streams):
             by_length.setdefault(0 if s._past is None else s._past[0].shape[0], []).append(i)
         steady = self.model.config.temporal_band - 1
+        # made outside inference mode, as act makes its observation: a compiled graph's guards check that
+        xs = {
+            length: torch.from_numpy(np.concatenate([obs[i] for i in rows]))
+            for length, rows in by_length.items()
+        }
         with torch.inference_mode():
             for length, rows in by_length.items():
-                x = torch.from_numpy(np.concatenate([obs[i] for i in rows])).to(self.device)
+                x = xs[length].to(self.device)
                 past = None
                 if length:  # the streams' caches side by side: (m, 2, len(rows) * 44, D), contiguous
                     past = [

@@ -363,17 +363,22 @@ def test_banded_streaming_equals_predict_prime_batch_and_forward(first_spatial_c
 
 
 @pytest.mark.skipif(shutil.which("g++") is None, reason="torch.compile's inductor needs a C++ compiler")
-def test_compiled_streaming_gives_the_eager_poses() -> None:
+def test_compiled_streaming_gives_the_eager_poses(monkeypatch) -> None:
     """``compile=True``: the steady step (a full past) compiled whole, the same poses as eager, for one
     stream (``act``) and for several at once (``act_batch``: one graph for any number of streams); the
     growing start stays eager. The weights are frozen: inductor packs the matrix products for oneDNN,
     which it does only for frozen weights (its own counter says so). ``warm_up`` compiles both ahead and
     leaves the tracker reset; copies sharing the model (a server's sessions) share the compiled steps, and
-    batches of any size mixed with lone frames compile nothing more; a pickled copy shares nothing."""
+    batches of any size mixed with lone frames compile nothing more (nor fall back to eager: an input that
+    a graph does not fit fails here); a pickled copy shares nothing."""
     import copy
     import pickle
 
     from torch._dynamo.utils import counters  # inductor's pattern-matcher counts (private but stable)
+
+    from policies import jlm
+
+    monkeypatch.setattr(jlm, "STEADY_STANCE", "fail_on_recompile")
 
     model = banded()
     s = signals(24, seed=13)
@@ -407,6 +412,12 @@ def test_compiled_streaming_gives_the_eager_poses() -> None:
         else:
             got, want = same[rows[0]].act(obs[0])[None], twins[rows[0]].act(obs[0])[None]
         assert np.allclose(got, want, atol=1e-5), (t, np.abs(got - want).max())
+    # a stream starting beside one with a full past: a batch of two groups, the steady one a single stream
+    fresh, fresh_twin = copy.deepcopy(tracker, {id(model): model}), JLMTracker(model)
+    for t in range(2):
+        got = tracker.act_batch([same[0], fresh], s[t : t + 2])
+        want = plain.act_batch([twins[0], fresh_twin], s[t : t + 2])
+        assert np.allclose(got, want, atol=1e-5), np.abs(got - want).max()
     assert counters["stats"]["unique_graphs"] == graphs  # nothing was compiled again
     assert {2, 3, 4} <= set(calls)  # the batches with full pasts took the batched graph
     assert pickle.loads(pickle.dumps(tracker))._compiled == {}
