@@ -178,8 +178,9 @@ def register(subparsers: Any) -> None:
     p.add_argument(
         "--compile",
         action="store_true",
-        help="compile the tracker's streaming step with torch.compile before serving (jlm: 10 to 30 s at "
-        "startup, needs a C++ compiler; a lone frame's tracker step then takes under half as long)",
+        help="compile the tracker's streaming steps (a lone frame, and a batch of clients in step) with "
+        "torch.compile before serving (jlm: 15 to 80 s at startup, needs a C++ compiler; a lone frame's "
+        "tracker step then takes under half as long)",
     )
     p.add_argument("--threads", type=int, default=1, help="intra-op threads of the tracker (0: its default)")
     p.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0: never)")
