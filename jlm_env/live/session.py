@@ -276,8 +276,9 @@ def _pose_rotations(poses: np.ndarray) -> np.ndarray:
     six_d = poses.reshape(len(poses), NUM_JOINTS, 6)
     a1, a2 = six_d[..., :3], six_d[..., 3:]
     n1 = np.sqrt(np.add.reduce(a1 * a1, axis=-1, keepdims=True))
-    b1 = a1 / n1
-    a2 = a2 - np.add.reduce(b1 * a2, axis=-1, keepdims=True) * b1
+    with np.errstate(divide="ignore", invalid="ignore"):  # a degenerate column is caught just below
+        b1 = a1 / n1
+        a2 = a2 - np.add.reduce(b1 * a2, axis=-1, keepdims=True) * b1
     n2 = np.sqrt(np.add.reduce(a2 * a2, axis=-1, keepdims=True))
     if not (n1.min() > _GRAM_SCHMIDT_EPS and n2.min() > _GRAM_SCHMIDT_EPS):
         return pose_to_rotations(poses)
