@@ -235,18 +235,3 @@ def test_batched_equals_one_by_one_with_gaps_and_other_rates(tracker):
                 q, e = np.asarray(reply["rotations"]), np.asarray(other["rotations"])
                 assert np.minimum(np.abs(q - e).max(-1), np.abs(q + e).max(-1)).max() < 1e-5, seq
                 assert np.abs(np.subtract(reply["positions"], other["positions"])).max() < 1e-5, seq
-
-
-def test_a_frame_read_just_after_a_batch_on_the_loop_is_stamped_with_its_start():
-    """Frames that waited unread while a batch ran on the event loop are stamped with the batch's start,
-    not with when the loop got to them, so that the next round's sessions look due together; others keep
-    the time they were read (docs/live.md, session 19)."""
-    from jlm_env.live.server import READ_AFTER_BATCH, LiveServer, ServerConfig
-
-    server = LiveServer(make_tracker("tpose"), ServerConfig(port=0))
-    assert server._arrival(5.0) == 5.0  # no batch yet
-    server._batch_span = (10.0, 10.004)
-    assert server._arrival(10.0041) == 10.0  # read right after the batch: it came during it
-    later = 10.004 + 2 * READ_AFTER_BATCH
-    assert server._arrival(later) == later  # read well after: it came then
-    assert server._arrival(9.99) == 9.99  # read before the batch ended (a worker's batch)

@@ -69,8 +69,6 @@ VIEWER = Path(__file__).resolve().parent / "viewer"
 STATIC = {"/": ("index.html", "text/html; charset=utf-8"), "/viewer.js": ("viewer.js", "text/javascript")}
 #: Frames whose work times ``/stats`` summarises (the newest ones).
 TIMED_FRAMES = 10_000
-#: A message read this soon (s) after a batch on the event loop may have come at any time during it.
-READ_AFTER_BATCH = 0.001
 
 
 @dataclass(frozen=True)
@@ -165,7 +163,6 @@ class LiveServer:
         self._scheduler: asyncio.Task | None = None
         self._spinner: asyncio.Task | None = None
         self._in_flight = 0
-        self._batch_span = (0.0, float("-inf"))  # (start, end) of the last batch run on the event loop
         self._batches: set[asyncio.Task] = set()  # batches running in the pool
         # frames per batch: a tracker without a batched step takes them one by one (several workers then
         # run several at once, where the tracker releases the GIL, as onnxruntime does)
@@ -296,7 +293,7 @@ class LiveServer:
         session bridges the gap like a lost packet)."""
         try:
             async for text in conn.ws:
-                now = self._arrival(time.perf_counter())
+                now = time.perf_counter()
                 if conn.last_arrival is not None:  # the stream's rhythm, for the scheduler's batching
                     dt = now - conn.last_arrival
                     conn.interval = (
@@ -316,15 +313,6 @@ class LiveServer:
         finally:
             conn.sendable.set()
             self._wake()
-
-    def _arrival(self, read: float) -> float:
-        """When a message read at ``read`` came: then, or, if it was read just after a batch that ran on the
-        event loop (``workers=0``), when that batch began. Such a message waited unread while the batch
-        computed; stamped when read, the sessions after the first of a round would look due later than the
-        batch wait, the scheduler would not wait for them, and the round would split from then on (a loop
-        that never sleeps did that: docs/live.md, "Benchmarks", session 19)."""
-        start, end = self._batch_span
-        return start if 0.0 <= read - end < READ_AFTER_BATCH else read
 
     def _wake(self) -> None:
         if self._work is not None:
@@ -382,10 +370,7 @@ class LiveServer:
             for c, _ in items:
                 c.busy = True
             if self._pool is None:
-                start = time.perf_counter()
-                replies = self._safe_batch(items)
-                self._batch_span = (start, time.perf_counter())
-                self._deliver(items, replies)
+                self._deliver(items, self._safe_batch(items))
                 await asyncio.sleep(0)  # let the replies go out and the sockets be read
             else:
                 self._in_flight += 1
