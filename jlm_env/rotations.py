@@ -41,6 +41,14 @@ def rot6d_to_matrix(d6: np.ndarray, eps: float = 1e-8) -> np.ndarray:
     d6 = np.asarray(d6, dtype=np.float64)
     a1, a2 = d6[..., :3], d6[..., 3:6]
     n1 = np.linalg.norm(a1, axis=-1, keepdims=True)
+    if n1.size and n1.min() > eps:  # no column degenerate (NaN fails too): the same numbers, no fallbacks
+        b1 = a1 / n1
+        a2 = a2 - np.sum(b1 * a2, axis=-1, keepdims=True) * b1
+        n2 = np.linalg.norm(a2, axis=-1, keepdims=True)
+        if n2.min() > eps:
+            b2 = a2 / n2
+            return np.stack([b1, b2, np.cross(b1, b2)], axis=-1)
+        a2 = d6[..., 3:6]
     fallback1 = np.broadcast_to(np.array([1.0, 0.0, 0.0]), a1.shape)
     b1 = np.where(n1 > eps, a1 / np.maximum(n1, eps), fallback1)
     a2 = a2 - np.sum(b1 * a2, axis=-1, keepdims=True) * b1

@@ -163,9 +163,8 @@ def test_finishing_a_batch_of_sessions_equals_finishing_each():
 
 
 def test_fast_body_maths_equal_the_library_functions() -> None:
-    """The session's restatements, written for a few bodies per call, give the library's numbers: the
-    pose's rotations (``pose_to_rotations``), forward kinematics (``skeleton.forward_kinematics``) and the
-    54 numbers (``encode_tracker_poses``)."""
+    """The session's restatements, written for a few bodies per call, give the library's numbers: forward
+    kinematics (``skeleton.forward_kinematics``) and the 54 numbers (``encode_tracker_poses``)."""
     from jlm_env.live import session as S
     from jlm_env.pose import pose_to_rotations
     from jlm_env.signals import encode_tracker_poses
@@ -174,10 +173,11 @@ def test_fast_body_maths_equal_the_library_functions() -> None:
     rng = np.random.default_rng(4)
     poses = rng.normal(size=(5, 132))
     local = pose_to_rotations(poses)
-    assert np.allclose(S._pose_rotations(poses), local, atol=1e-15)
     degenerate = poses.copy()
-    degenerate[1, :6] = 0.0  # a zero column: the library's fallback
-    assert np.array_equal(S._pose_rotations(degenerate), pose_to_rotations(degenerate))
+    degenerate[1, :6] = 0.0  # one zero column: the batch takes rot6d_to_matrix's general path
+    mixed = pose_to_rotations(degenerate)
+    assert np.array_equal(mixed[[0, 2, 3, 4]], local[[0, 2, 3, 4]])  # the fast path's numbers, exactly
+    assert np.array_equal(mixed[1, 1:], local[1, 1:]) and np.allclose(np.linalg.det(mixed[1, 0]), 1.0)
     joints, _ = forward_kinematics(local, None, OFFSETS)
     assert np.allclose(np.swapaxes(S._joint_positions(local, OFFSETS), 0, 1), joints, atol=1e-14)
     rotations, positions = local[:4, :3], rng.normal(size=(4, 3, 3))

@@ -25,9 +25,9 @@ import numpy as np
 from jlm_env.data.resample import slerp_quaternions
 from jlm_env.live.conventions import Convention, matrix_to_quat, quat_to_matrix
 from jlm_env.live.protocol import DEVICES, Frame
-from jlm_env.pose import POSE_DIM, pose_to_rotations
+from jlm_env.pose import pose_to_rotations
 from jlm_env.rotations import Y_UP_TO_Z_UP
-from jlm_env.skeleton import HEAD, NUM_JOINTS, PARENTS
+from jlm_env.skeleton import HEAD, PARENTS
 from jlm_env.trackers import Tracker, check_observation, check_signals
 
 #: Two times closer than this (s) are the same instant (timestamps on the grid up to rounding).
@@ -263,36 +263,6 @@ class Session:
         return finish_all([self], [step], [pose])[0]
 
 
-#: ``jlm_env.rotations.rot6d_to_matrix``'s threshold: columns shorter than this take its fallback.
-_GRAM_SCHMIDT_EPS = 1e-8
-
-
-def _pose_rotations(poses: np.ndarray) -> np.ndarray:
-    """(B, 132) tracker poses -> (B, 22, 3, 3) local rotations by Gram-Schmidt:
-    ``jlm_env.pose.pose_to_rotations`` in fewer numpy calls, the same numbers. A batch with a degenerate
-    6D (a zero or parallel column, or a non-finite number) takes ``pose_to_rotations`` for its fallback."""
-    if poses.ndim != 2 or poses.shape[1] != POSE_DIM:
-        return pose_to_rotations(poses)  # its error
-    six_d = poses.reshape(len(poses), NUM_JOINTS, 6)
-    a1, a2 = six_d[..., :3], six_d[..., 3:]
-    n1 = np.sqrt(np.add.reduce(a1 * a1, axis=-1, keepdims=True))
-    with np.errstate(divide="ignore", invalid="ignore"):  # a degenerate column is caught just below
-        b1 = a1 / n1
-        a2 = a2 - np.add.reduce(b1 * a2, axis=-1, keepdims=True) * b1
-    n2 = np.sqrt(np.add.reduce(a2 * a2, axis=-1, keepdims=True))
-    if not (n1.min() > _GRAM_SCHMIDT_EPS and n2.min() > _GRAM_SCHMIDT_EPS):
-        return pose_to_rotations(poses)
-    b2 = a2 / n2
-    out = np.empty(six_d.shape[:-1] + (3, 3))
-    out[..., 0], out[..., 1], out[..., 2] = b1, b2, _cross(b1, b2)
-    return out
-
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """(..., 3) cross products, each component as ``np.cross`` computes it (``a1 b2 - a2 b1``, ...)."""
-    return a.take([1, 2, 0], -1) * b.take([2, 0, 1], -1) - a.take([2, 0, 1], -1) * b.take([1, 2, 0], -1)
-
-
 def _tree_levels(parents: tuple[int, ...]) -> list[tuple[int, int, np.ndarray, bool]]:
     """The joints in runs ``start:stop`` whose parents all come before ``start`` (the SMPL tree: 7 runs
     of its 21 joints), with the runs' parents and whether a run holds a parent (else its rotations are
@@ -347,7 +317,7 @@ def finish_all(sessions: list[Session], steps: list[Step], poses: list[np.ndarra
     a convention and a body, not one per session."""
     given = [i for i, pose in enumerate(poses) if pose is not None]
     if given:
-        local = _pose_rotations(np.array([poses[i] for i in given], dtype=np.float64))
+        local = pose_to_rotations(np.array([poses[i] for i in given], dtype=np.float64))
         for i, rotations in zip(given, local, strict=True):
             sessions[i]._local = rotations
     groups: dict[tuple[str, bytes], list[int]] = {}
