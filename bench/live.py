@@ -160,7 +160,7 @@ def main() -> None:
             "pytorch_batch4": per_batch_ms(make_tracker("jlm"), signals),
         }
         compiled = make_tracker("jlm", compile=True)
-        compiled.warm_up()
+        compiled.warm_up(max_batch=4)
         results["tracker_ms"]["pytorch_compiled"] = per_frame_ms(compiled, signals)
         results["tracker_ms"]["pytorch_compiled_batch4"] = per_batch_ms(compiled, signals)
         # the measuring client too: its full collections over torch's and the export's objects stopped

@@ -648,20 +648,28 @@ class JLMTracker(ModelTracker):
             )
         return self._compiled[key]
 
-    def warm_up(self, observation: np.ndarray | None = None, batched: bool = True) -> None:
+    def warm_up(self, observation: np.ndarray | None = None, max_batch: int = 2) -> None:
         """Compile the steady steps now rather than on a stream's first full frame (``compile=True``; else
         nothing): streams ``window + 1`` copies of ``observation`` (default: a T-pose's signal), and for a
-        banded model also two copies of the tracker side by side (``act_batch``'s step, unless not
-        ``batched``), then resets. ``jlm-env serve --compile`` calls it before it listens."""
+        banded model also ``act_batch`` (its own step) of every number of streams from 2 to ``max_batch``
+        (a server's largest batch; below 2, none), then resets. The graph takes any number of streams, but
+        its first call at each new number costs about 15 ms more than the second (docs/live.md,
+        "Arrival times"), a stall a live batch should not take. ``jlm-env serve
+        --compile`` calls it before it listens."""
         if not self.compile:
             return
         if observation is None:
             observation = rest_observation(Skeleton.smpl(self.model.config.body).offsets)
         for _ in range(self.window + 1):
             self.act(observation)
-        if batched and self.banded:
-            other = copy.deepcopy(self, {id(self.model): self.model})  # shares the model and the steps
-            self.act_batch([self, other], np.stack([observation] * 2))
+        if self.banded and max_batch >= 2:
+            streams = [self] + [
+                copy.deepcopy(self, {id(self.model): self.model})  # sharing the model and the steps
+                for _ in range(max_batch - 1)
+            ]
+            for n in range(2, max_batch + 1):
+                for _ in range(3):  # the second and third calls at a new size still cost a little more
+                    self.act_batch(streams[:n], np.stack([observation] * n))
         self.reset()
 
     def _banded_poses(

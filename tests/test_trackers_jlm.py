@@ -386,7 +386,7 @@ def test_compiled_streaming_gives_the_eager_poses(monkeypatch) -> None:
     eager = np.stack([plain.act(f) for f in s])
     tracker = JLMTracker(model, compile=True)
     counters.clear()
-    tracker.warm_up()
+    tracker.warm_up(max_batch=3)
     key = ("banded_step", torch.get_num_threads(), id(model))
     assert set(tracker._compiled) == {key, key + ("batch",)} and tracker._past is None  # compiled, reset
     if torch.backends.mkldnn.is_available():

@@ -60,7 +60,7 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     if args.compile and hasattr(tracker, "warm_up"):
         print(f"compiling {tracker.name}'s streaming step (once, before serving)...", flush=True)
         try:
-            tracker.warm_up()  # the sessions' copies share what it compiles
+            tracker.warm_up(max_batch=args.max_batch)  # the sessions' copies share what it compiles
         except Exception as err:  # noqa: BLE001 - inductor's errors run to pages; say the likely cause
             first = (str(err).strip().splitlines() or [""])[0][:300]
             raise SystemExit(
