@@ -46,6 +46,7 @@ from websockets.datastructures import Headers
 from websockets.exceptions import ConnectionClosed
 from websockets.http11 import Request, Response
 
+from jlm_env.live.arrival import ArrivalClock, client_time
 from jlm_env.live.conventions import get_convention
 from jlm_env.live.protocol import (
     PROTOCOL_VERSION,
@@ -98,7 +99,8 @@ class _Connection:
     """A tracking connection, on the event loop: its session; the messages read and waiting (text, arrival
     time) and the replies waiting to be sent (text, whether a body); whether one of its messages is being
     worked on; and its rhythm (the last arrival, the smoothed interval between messages, s), by which
-    the scheduler knows whom to wait for."""
+    the scheduler knows whom to wait for. Arrival times come from the client's frame times mapped to the
+    server's clock (``clock``), so a batch that delays the reading of a frame does not delay them."""
 
     sid: int
     ws: ServerConnection
@@ -107,6 +109,7 @@ class _Connection:
     outbox: deque[tuple[str, bool]] = field(default_factory=deque)
     sendable: asyncio.Event = field(default_factory=asyncio.Event)
     busy: bool = False
+    clock: ArrivalClock = field(default_factory=ArrivalClock)
     last_arrival: float | None = None
     interval: float | None = None
 
@@ -163,6 +166,7 @@ class LiveServer:
         self._scheduler: asyncio.Task | None = None
         self._spinner: asyncio.Task | None = None
         self._in_flight = 0
+        self._freed = 0.0  # when a batch last ended (perf_counter): a frame waiting for it waits no more
         self._batches: set[asyncio.Task] = set()  # batches running in the pool
         # frames per batch: a tracker without a batched step takes them one by one (several workers then
         # run several at once, where the tracker releases the GIL, as onnxruntime does)
@@ -293,7 +297,7 @@ class LiveServer:
         session bridges the gap like a lost packet)."""
         try:
             async for text in conn.ws:
-                now = time.perf_counter()
+                now = conn.clock.arrival(time.perf_counter(), client_time(text))
                 if conn.last_arrival is not None:  # the stream's rhythm, for the scheduler's batching
                     dt = now - conn.last_arrival
                     conn.interval = (
@@ -360,7 +364,7 @@ class LiveServer:
                 await self._work.wait()
                 continue
             if self._max_batch > 1 and self.config.batch_wait > 0:
-                deadline = ready[0].pending[0][1] + self.config.batch_wait
+                deadline = max(ready[0].pending[0][1], self._freed) + self.config.batch_wait
                 while (now := time.perf_counter()) < deadline and self._expected(ready, deadline, now):
                     self._work.clear()
                     with contextlib.suppress(TimeoutError):
@@ -371,6 +375,7 @@ class LiveServer:
                 c.busy = True
             if self._pool is None:
                 self._deliver(items, self._safe_batch(items))
+                self._freed = time.perf_counter()
                 await asyncio.sleep(0)  # let the replies go out and the sockets be read
             else:
                 self._in_flight += 1
@@ -383,6 +388,7 @@ class LiveServer:
             replies = await asyncio.get_running_loop().run_in_executor(self._pool, self._safe_batch, items)
         finally:
             self._in_flight -= 1
+            self._freed = time.perf_counter()
         self._deliver(items, replies)
 
     def _safe_batch(self, items: list[tuple[_Connection, str | bytes]]) -> list[tuple[str, bool]]:
