@@ -29,30 +29,24 @@ POS = slice(36, 45)
 VEL = slice(45, 54)
 
 
-def _parts(glob_rot: np.ndarray, pos: np.ndarray) -> tuple[np.ndarray, ...]:
-    """Per-joint (rot6, rotvel6, pos3, vel3) for frames 1..T-1 of (T, J, 3, 3) / (T, J, 3)."""
-    if glob_rot.shape[0] < 2:
-        raise ValueError(
-            f"sparse signals need at least 2 frames (velocities use t-1), got {glob_rot.shape[0]}"
-        )
-    rot6 = matrix_to_rot6d(glob_rot[1:])
-    rel = np.swapaxes(glob_rot[:-1], -1, -2) @ glob_rot[1:]
-    rotvel6 = matrix_to_rot6d(rel)
-    return rot6, rotvel6, pos[1:], pos[1:] - pos[:-1]
-
-
 def sparse_signal(glob_rot: np.ndarray, pos: np.ndarray, joints: tuple[int, ...] = TRACKED) -> np.ndarray:
     """(T, 22, 3, 3) global rotations and (T, 22, 3) positions -> (T-1, 54) float32 signal.
 
     Only ``joints`` (head, left wrist, right wrist) are read, so ``glob_rot``/``pos`` may also hold just
-    those three joints when ``joints=(0, 1, 2)``.
+    those three joints when ``joints=(0, 1, 2)``. Written in few numpy calls: a live server forms a frame's
+    signal at every frame (``jlm_env.live.session``).
     """
-    rot6, rotvel6, p, v = _parts(glob_rot[:, list(joints)], pos[:, list(joints)])
-    n = rot6.shape[0]
-    out = np.concatenate(
-        [rot6.reshape(n, -1), rotvel6.reshape(n, -1), p.reshape(n, -1), v.reshape(n, -1)], -1
-    )
-    return out.astype(np.float32)
+    glob_rot, pos = np.asarray(glob_rot), np.asarray(pos)
+    if glob_rot.shape[0] < 2:
+        raise ValueError(
+            f"sparse signals need at least 2 frames (velocities use t-1), got {glob_rot.shape[0]}"
+        )
+    if tuple(joints) != tuple(range(glob_rot.shape[1])):
+        glob_rot, pos = glob_rot[:, list(joints)], pos[:, list(joints)]
+    now, n = glob_rot[1:], glob_rot.shape[0] - 1
+    rel = np.swapaxes(glob_rot[:-1], -1, -2) @ now  # R(t-1)^T R(t)
+    parts = [matrix_to_rot6d(now), matrix_to_rot6d(rel), pos[1:], pos[1:] - pos[:-1]]
+    return np.concatenate([x.reshape(n, -1) for x in parts], -1, dtype=np.float32)
 
 
 def expand_to_full(signal54: np.ndarray, fill: float = 0.01) -> np.ndarray:

@@ -2,11 +2,13 @@
 
 Frames: rest offsets are in the SMPL rest frame (Y-up, x left, z forward); a clip's world is Z-up and the
 Y-up -> Z-up turn lives in the root rotation, as in AMASS. Forward kinematics is one matrix product per
-joint over all frames at once (no Python loop over frames); its torch twin is ``policies.geometry``.
+run of the tree (joints whose parents all come before them: 7 runs of SMPL's 21) over all frames at once
+(no Python loop over frames); its torch twin is ``policies.geometry``.
 """
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -122,21 +124,88 @@ class Skeleton:
 def _joint_major(x: np.ndarray, axis: int) -> np.ndarray:
     """Joint axis first and contiguous: per-joint slices are then contiguous, which makes numpy's
     stacked 3x3 products about 10x faster than on strided slices."""
-    return np.ascontiguousarray(np.moveaxis(x, axis, 0))
+    return np.ascontiguousarray(_move(x, axis % x.ndim, 0))
 
 
-def _global_joint_major(loc: np.ndarray, parents: tuple[int, ...]) -> np.ndarray:
+def _move(x: np.ndarray, source: int, dest: int) -> np.ndarray:
+    """``np.moveaxis`` for non-negative axes, as one transpose (moveaxis costs several us per call, which
+    a live server's forward kinematics of a frame or four notices)."""
+    order = [i for i in range(x.ndim) if i != source]
+    order.insert(dest, source)
+    return x.transpose(order)
+
+
+@functools.lru_cache(maxsize=16)
+def tree_levels(parents: tuple[int, ...]) -> tuple[tuple[int, int, np.ndarray, bool], ...]:
+    """The joints in runs ``start:stop`` whose parents all come before ``start`` (the SMPL tree: 7 runs of
+    its 21 joints), each with its joints' parents and whether it holds a parent of a later joint: forward
+    kinematics then takes one product per run instead of one per joint. Joints must come after their
+    parents (as in SMPL)."""
+    if any(not 0 <= p < j for j, p in enumerate(parents) if j > 0):
+        raise ValueError(f"tree_levels: every joint must come after its parent, got parents {parents}")
+    runs, start = [], 1
+    for j in range(2, len(parents) + 1):
+        if j == len(parents) or parents[j] >= start:
+            holds_parent = any(start <= p < j for p in parents)
+            runs.append((start, j, _frozen(parents[start:j]), holds_parent))
+            start = j
+    return tuple(runs)
+
+
+@functools.lru_cache(maxsize=16)
+def _parent_index(parents: tuple[int, ...]) -> np.ndarray:
+    """The parents of joints 1.. as an index array."""
+    return _frozen(parents[1:])
+
+
+def _frozen(values: tuple[int, ...]) -> np.ndarray:
+    """A read-only index array (the cached ones are shared by every caller)."""
+    out = np.array(values)
+    out.setflags(write=False)
+    return out
+
+
+def _global_joint_major(loc: np.ndarray, parents: tuple[int, ...], leaves: bool = True) -> np.ndarray:
+    """(J, ..., 3, 3) joint-major local rotations -> global ones, a run of the tree at a time (the runs
+    that hold no parent only when ``leaves``)."""
     glob = np.empty_like(loc)
     glob[0] = loc[0]
-    for j in range(1, loc.shape[0]):
-        glob[j] = glob[parents[j]] @ loc[j]  # (out= takes a slow non-BLAS path)
+    for start, stop, run_parents, holds_parent in tree_levels(parents):
+        if leaves or holds_parent:
+            glob[start:stop] = glob.take(run_parents, axis=0) @ loc[start:stop]
     return glob
+
+
+def joint_positions(local: np.ndarray, offsets: np.ndarray, parents: tuple[int, ...] = PARENTS) -> np.ndarray:
+    """(..., J, 3, 3) local rotations and (J, 3) rest offsets -> joint positions (..., J, 3), pelvis at the
+    origin: :func:`forward_kinematics` without the global rotations (the leaves' then need no product),
+    for a caller that needs only positions (the live server's bodies)."""
+    local = np.asarray(local)
+    glob = _global_joint_major(_joint_major(local, -3), parents, leaves=False)
+    pos = _positions(glob, np.asarray(offsets, dtype=local.dtype), parents, None)
+    return _move(pos, 0, pos.ndim - 2)
+
+
+def _positions(
+    glob: np.ndarray, offsets: np.ndarray, parents: tuple[int, ...], root: np.ndarray | None
+) -> np.ndarray:
+    """Joint-major positions from joint-major global rotations, offsets ((J, 3), or joint-major (J, ...,
+    3)) and the root's position (None: the origin): each joint is its parent's position plus its offset
+    turned by the parent's rotation, one run of the tree at a time."""
+    if offsets.ndim == 2:  # one offset per joint, for every frame
+        offsets = offsets.reshape(offsets.shape[:1] + (1,) * (glob.ndim - 3) + offsets.shape[1:])
+    steps = (glob.take(_parent_index(parents), axis=0) @ offsets[1:, ..., None])[..., 0]
+    pos = np.empty(glob.shape[:-1], dtype=glob.dtype)
+    pos[0] = 0.0 if root is None else root
+    for start, stop, run_parents, _ in tree_levels(parents):
+        pos[start:stop] = pos.take(run_parents, axis=0) + steps[start - 1 : stop - 1]
+    return pos
 
 
 def global_rotations(local: np.ndarray, parents: tuple[int, ...] = PARENTS) -> np.ndarray:
     """(..., J, 3, 3) local rotations -> global rotations along the tree."""
     glob = _global_joint_major(_joint_major(np.asarray(local), -3), parents)
-    return np.ascontiguousarray(np.moveaxis(glob, 0, -3))
+    return np.ascontiguousarray(_move(glob, 0, glob.ndim - 3))
 
 
 def local_rotations(glob: np.ndarray, parents: tuple[int, ...] = PARENTS) -> np.ndarray:
@@ -146,7 +215,7 @@ def local_rotations(glob: np.ndarray, parents: tuple[int, ...] = PARENTS) -> np.
     loc[0] = g[0]
     for j in range(1, g.shape[0]):
         loc[j] = np.swapaxes(g[parents[j]], -1, -2) @ g[j]
-    return np.ascontiguousarray(np.moveaxis(loc, 0, -3))
+    return np.ascontiguousarray(_move(loc, 0, loc.ndim - 3))
 
 
 def forward_kinematics(
@@ -167,13 +236,8 @@ def forward_kinematics(
     local = np.asarray(local)
     offsets = np.asarray(offsets, dtype=local.dtype)
     glob = _global_joint_major(_joint_major(local, -3), parents)
-    per_frame = offsets.ndim > 2
-    off = _joint_major(offsets, -2) if per_frame else offsets
-    pos = np.empty((local.shape[-3],) + local.shape[:-3] + (3,), dtype=local.dtype)
-    pos[0] = 0.0 if root_translation is None else root_translation
-    for j in range(1, local.shape[-3]):
-        p = parents[j]
-        step = (glob[p] @ off[j][..., None])[..., 0] if per_frame else glob[p] @ off[j]
-        pos[j] = pos[p] + step
+    pos = _positions(
+        glob, _joint_major(offsets, -2) if offsets.ndim > 2 else offsets, parents, root_translation
+    )
     # Views back to frame-major order (a copy of the rotations would cost more than the FK itself).
-    return np.moveaxis(pos, 0, -2), np.moveaxis(glob, 0, -3)
+    return _move(pos, 0, pos.ndim - 2), _move(glob, 0, glob.ndim - 3)

@@ -162,13 +162,10 @@ def test_finishing_a_batch_of_sessions_equals_finishing_each():
     assert got[0].body is not None and got[3].body is None
 
 
-def test_fast_body_maths_equal_the_library_functions() -> None:
-    """The session's restatements, written for a few bodies per call, give the library's numbers: forward
-    kinematics (``skeleton.forward_kinematics``) and the 54 numbers (``encode_tracker_poses``)."""
-    from jlm_env.live import session as S
+def test_a_degenerate_pose_leaves_the_other_bodies_on_the_fast_path() -> None:
+    """A batch of poses (a server's bodies) with one degenerate 6D column: that body takes
+    ``rot6d_to_matrix``'s general path and stays a rotation, the others keep the fast path's numbers."""
     from jlm_env.pose import pose_to_rotations
-    from jlm_env.signals import encode_tracker_poses
-    from jlm_env.skeleton import forward_kinematics
 
     rng = np.random.default_rng(4)
     poses = rng.normal(size=(5, 132))
@@ -178,8 +175,3 @@ def test_fast_body_maths_equal_the_library_functions() -> None:
     mixed = pose_to_rotations(degenerate)
     assert np.array_equal(mixed[[0, 2, 3, 4]], local[[0, 2, 3, 4]])  # the fast path's numbers, exactly
     assert np.array_equal(mixed[1, 1:], local[1, 1:]) and np.allclose(np.linalg.det(mixed[1, 0]), 1.0)
-    joints, _ = forward_kinematics(local, None, OFFSETS)
-    assert np.allclose(np.swapaxes(S._joint_positions(local, OFFSETS), 0, 1), joints, atol=1e-14)
-    rotations, positions = local[:4, :3], rng.normal(size=(4, 3, 3))
-    samples = [S._Sample(0.0, r, p) for r, p in zip(rotations, positions, strict=True)]
-    assert np.array_equal(S._tracker_signals(samples), encode_tracker_poses(rotations, positions))

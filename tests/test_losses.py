@@ -168,9 +168,10 @@ def test_rotation_terms_are_off_in_the_released_loss_and_on_as_options(batch) ->
     assert on_gt["global_rotation"].item() < 1e-6 and on_gt["rotation_continuity"].item() < 1e-6
 
 
-def test_torch_fk_by_depth_equals_the_numpy_fk_joint_by_joint() -> None:
-    """``policies.geometry.forward_kinematics`` goes a tree level at a time; the core's numpy FK goes joint
-    by joint. Same positions and rotations, any lead shape and root, and gradients reach every joint."""
+def test_torch_fk_by_depth_equals_the_numpy_fk() -> None:
+    """``policies.geometry.forward_kinematics`` goes a tree level (depth) at a time; the core's numpy FK
+    goes a run of joints at a time (``jlm_env.skeleton.tree_levels``). Same positions and rotations, any
+    lead shape and root, and gradients reach every joint."""
     from jlm_env.skeleton import PARENTS, Skeleton, forward_kinematics
     from policies import geometry
 

@@ -27,7 +27,8 @@ from jlm_env.live.conventions import Convention, matrix_to_quat, quat_to_matrix
 from jlm_env.live.protocol import DEVICES, Frame
 from jlm_env.pose import pose_to_rotations
 from jlm_env.rotations import Y_UP_TO_Z_UP
-from jlm_env.skeleton import HEAD, PARENTS
+from jlm_env.signals import encode_tracker_poses
+from jlm_env.skeleton import HEAD, joint_positions
 from jlm_env.trackers import Tracker, check_observation, check_signals
 
 #: Two times closer than this (s) are the same instant (timestamps on the grid up to rounding).
@@ -107,18 +108,6 @@ def _scatter(rows: np.ndarray, tracked: list[int]) -> np.ndarray:
     out = np.empty((3,) + rows.shape[1:])
     out[tracked] = rows
     return out
-
-
-def _tracker_signals(samples: list[_Sample]) -> np.ndarray:
-    """(T - 1, 54) float32 tracker signal of T grid frames: ``jlm_env.signals.encode_tracker_poses`` (the
-    54 layout of docs/conventions.md section 3) in fewer numpy calls; the same numbers."""
-    rotations = np.array([s.rotations for s in samples])  # (T, 3, 3, 3)
-    positions = np.array([s.positions for s in samples])  # (T, 3, 3)
-    now, n = rotations[1:], len(samples) - 1
-    deltas = np.swapaxes(rotations[:-1], -1, -2) @ now  # R(t-1)^T R(t)
-    six_d = [np.swapaxes(r, -1, -2)[..., :2, :].reshape(n, 18) for r in (now, deltas)]  # columns 0, 1
-    moves = (positions[1:] - positions[:-1]).reshape(n, 9)
-    return np.concatenate(six_d + [positions[1:].reshape(n, 9), moves], -1, dtype=np.float32)
 
 
 def heading_frame(head_rotation: np.ndarray) -> np.ndarray:
@@ -248,7 +237,10 @@ class Session:
         self._last = sample
         if not grid:
             return Step(frame, sample, hands, event)
-        signals = _tracker_signals([self._grid] + grid)
+        samples = [self._grid] + grid
+        signals = encode_tracker_poses(
+            np.array([s.rotations for s in samples]), np.array([s.positions for s in samples])
+        )
         observation, history = signals[-1], signals[:-1] if len(signals) > 1 else None
         if not np.isfinite(signals).all():  # the checks' errors name the bad row (a finite one passes)
             check_observation(observation)
@@ -263,50 +255,15 @@ class Session:
         return finish_all([self], [step], [pose])[0]
 
 
-def _tree_levels(parents: tuple[int, ...]) -> list[tuple[int, int, np.ndarray, bool]]:
-    """The joints in runs ``start:stop`` whose parents all come before ``start`` (the SMPL tree: 7 runs
-    of its 21 joints), with the runs' parents and whether a run holds a parent (else its rotations are
-    not needed for positions): forward kinematics is then one product per run."""
-    runs, start = [], 1
-    for j in range(2, len(parents) + 1):
-        if j == len(parents) or parents[j] >= start:
-            has_child = any(start <= p < j for p in parents)
-            runs.append((start, j, np.array(parents[start:j]), has_child))
-            start = j
-    return runs
-
-
-_LEVELS = _tree_levels(PARENTS)
-_PARENTS = np.array(PARENTS[1:])
-
-
-def _joint_positions(local: np.ndarray, offsets: np.ndarray) -> np.ndarray:
-    """(B, 22, 3, 3) local rotations and (22, 3) rest offsets -> joint positions (22, B, 3), pelvis at
-    the origin: ``jlm_env.skeleton.forward_kinematics`` one run of joints at a time (the same products,
-    so the same numbers) instead of one joint at a time."""
-    loc = np.ascontiguousarray(np.swapaxes(local, 0, 1))  # joint-major: contiguous per-joint slices
-    glob = np.empty_like(loc)
-    glob[0] = loc[0]
-    for start, stop, parents, has_child in _LEVELS:
-        if has_child:
-            glob[start:stop] = glob.take(parents, axis=0) @ loc[start:stop]
-    steps = (glob.take(_PARENTS, axis=0) @ offsets[1:, None, :, None])[..., 0]  # each joint from its parent
-    pos = np.empty(loc.shape[:2] + (3,))
-    pos[0] = 0.0
-    for start, stop, parents, _ in _LEVELS:
-        pos[start:stop] = pos.take(parents, axis=0) + steps[start - 1 : stop - 1]
-    return pos
-
-
 def place_bodies(
     convention: Convention, local: np.ndarray, offsets: np.ndarray, heads: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Bodies (B, 22, 3, 3) local rotations placed by head alignment on ``heads`` (B, 3), in ours, ->
     in ``convention``: root positions (B, 3), wire quaternions (B, 22, 4: the root's global rotation, then
     the local ones) and joint positions (B, 22, 3); and the joint positions in ours (B, 22, 3)."""
-    joints = _joint_positions(local, np.asarray(offsets, dtype=np.float64))  # pelvis at the origin
-    root = heads - joints[HEAD]  # head alignment (jlm_env.pose.head_aligned_translation)
-    joints = np.swapaxes(joints + root, 0, 1)
+    joints = joint_positions(local, np.asarray(offsets, dtype=np.float64))  # pelvis at the origin
+    root = heads - joints[:, HEAD]  # head alignment (jlm_env.pose.head_aligned_translation)
+    joints = joints + root[:, None]
     c = convention
     return c.position_out(root), c.body_quats_out(local), c.position_out(joints), joints
 
