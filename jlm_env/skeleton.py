@@ -160,7 +160,7 @@ def _parent_index(parents: tuple[int, ...]) -> np.ndarray:
 
 def _frozen(values: tuple[int, ...]) -> np.ndarray:
     """A read-only index array (the cached ones are shared by every caller)."""
-    out = np.array(values)
+    out = np.array(values, dtype=np.intp)
     out.setflags(write=False)
     return out
 
@@ -170,7 +170,7 @@ def _global_joint_major(loc: np.ndarray, parents: tuple[int, ...], leaves: bool 
     that hold no parent only when ``leaves``)."""
     glob = np.empty_like(loc)
     glob[0] = loc[0]
-    for start, stop, run_parents, holds_parent in tree_levels(parents):
+    for start, stop, run_parents, holds_parent in tree_levels(tuple(parents)):
         if leaves or holds_parent:
             glob[start:stop] = glob.take(run_parents, axis=0) @ loc[start:stop]
     return glob
@@ -194,6 +194,7 @@ def _positions(
     turned by the parent's rotation, one run of the tree at a time."""
     if offsets.ndim == 2:  # one offset per joint, for every frame
         offsets = offsets.reshape(offsets.shape[:1] + (1,) * (glob.ndim - 3) + offsets.shape[1:])
+    parents = tuple(parents)  # (a list will do; the runs are cached by the tree)
     steps = (glob.take(_parent_index(parents), axis=0) @ offsets[1:, ..., None])[..., 0]
     pos = np.empty(glob.shape[:-1], dtype=glob.dtype)
     pos[0] = 0.0 if root is None else root

@@ -65,3 +65,12 @@ def test_another_tree_and_the_runs_of_smpls():
     assert not runs[-1][3]  # the last run (the wrists) holds no parent: joint_positions skips its product
     with pytest.raises(ValueError, match="after its parent"):
         tree_levels((-1, 2, 0))
+
+
+def test_a_list_of_parents_and_a_lone_root_work_too():
+    local = rotations((2, 3), seed=5)
+    offsets = np.random.default_rng(5).normal(size=(3, 3))
+    pos, _ = forward_kinematics(local, None, offsets, [-1, 0, 1])
+    assert np.array_equal(pos, forward_kinematics(local, None, offsets, (-1, 0, 1))[0])
+    lone, glob = forward_kinematics(local[:, :1], np.ones((2, 3)), offsets[:1], (-1,))
+    assert np.array_equal(lone, np.ones((2, 1, 3))) and np.array_equal(glob, local[:, :1])
