@@ -18,8 +18,9 @@ and onnxruntime against PyTorch per frame (docs/live.md).
   worker thread, the event loop reading and sending meanwhile, the two taking the GIL from each other).
 ``pytorch_compiled``: the same PyTorch tracker served with ``--compile`` (its streaming steps, one stream
 and a batch of streams, compiled at startup and shared by the sessions), in every case the plain one runs
-in but ``_workers1``, and four clients also with ``--busy-poll`` (``*_pytorch_compiled_busy_poll``: the
-server's loop never sleeps); ``tracker_ms`` has its ``act`` and its batch of four too.
+in but ``_workers1``, and four clients also with ``--busy-poll --arrival client``
+(``*_pytorch_compiled_busy_poll``: the server's loop never sleeps, and arrival times come from the
+clients' clocks); ``tracker_ms`` has its ``act`` and its batch of four too.
 ``four_clients_60hz_floor_tpose``: the four clients in step against ``tpose``, a tracker that costs
 nothing, as a control: what it misses is the machine's (and the measuring client's), not a tracker's
 (``four_clients_60hz_staggered_floor_tpose``: the same, staggered).
@@ -187,12 +188,16 @@ def main() -> None:
             # one batch on its event loop (the default); onnxruntime, which has no batched step, runs frames
             # side by side in a worker per core. PyTorch also with the batch in a worker thread
             # (``_workers1``: the event loop reading and sending meanwhile, the two sharing the GIL), and
-            # compiled also with ``--busy-poll`` (its batches cost less after no sleep)
+            # compiled also with ``--busy-poll`` (its batches cost less after no sleep) and arrival times by
+            # the client's clock (without them a polling server's rounds split; docs/live.md)
             os.sched_setaffinity(0, set(cpus))
             on_loop = ("", ["--workers", "0"])
             variants = {
                 "pytorch": [on_loop, ("_workers1", ["--workers", "1"])],
-                "pytorch_compiled": [on_loop, ("_busy_poll", ["--workers", "0", "--busy-poll"])],
+                "pytorch_compiled": [
+                    on_loop,
+                    ("_busy_poll", ["--workers", "0", "--busy-poll", "--arrival", "client"]),
+                ],
             }.get(name, [("", ["--workers", str(len(cpus))])])
             for suffix, options in variants:
                 for case, stagger in (("four_clients_60hz", 0.0), ("four_clients_60hz_staggered", 0.25)):

@@ -87,26 +87,41 @@ def test_reset_forgets_the_mapping():
     assert clock.arrival(2.0, 0.5) == 2.0  # offset 1.5 stands alone
 
 
-def test_the_server_keeps_a_late_read_frames_arrival_time(monkeypatch):
-    """A frame that waited 7 ms to be read (a batch held the event loop) keeps its arrival time, so the
-    session's rhythm, and the due times the scheduler batches clients in step by, are not pushed late."""
+@pytest.mark.parametrize("arrival", ["client", "read"])
+def test_the_server_keeps_a_late_read_frames_arrival_time_by_the_clients_clock(monkeypatch, arrival):
+    """``arrival="client"``: a frame that waited 7 ms to be read (a batch held the event loop) keeps its
+    arrival time, so the session's rhythm, and the due times the scheduler batches clients in step by,
+    are not pushed late. ``"read"`` (the default) stamps it when read."""
     from types import SimpleNamespace
 
     from jlm_env.live import server as live
     from jlm_env.trackers import make_tracker
 
     stamps = [100.0 + k / 60 for k in range(3)]  # the client's clock
-    reads = iter([5.0, 5.0 + 1 / 60 + 1e-4, 5.0 + 2 / 60 + 0.007])  # ours: the third read late
-    monkeypatch.setattr(live, "time", SimpleNamespace(perf_counter=lambda: next(reads)))
+    reads = [5.0, 5.0 + 1 / 60 + 1e-4, 5.0 + 2 / 60 + 0.007]  # ours: the third read late
+    clock = iter(reads)
+    monkeypatch.setattr(live, "time", SimpleNamespace(perf_counter=lambda: next(clock)))
 
     class Socket:  # the frames, then the end of the connection
         async def __aiter__(self):
             for t in stamps:
                 yield frame_message(t, {"head": POSE, "left": POSE, "right": POSE}, seq=0)
 
-    server = live.LiveServer(make_tracker("tpose"), live.ServerConfig(max_pending=8))
+    config = live.ServerConfig(max_pending=8, arrival=arrival)
+    server = live.LiveServer(make_tracker("tpose"), config)
     conn = live._Connection(1, Socket(), session=None)
     asyncio.run(server._read(conn))
     arrivals = [a for _, a in conn.pending]
-    assert arrivals == pytest.approx([5.0, 5.0 + 1 / 60, 5.0 + 2 / 60], abs=1e-9)
-    assert conn.interval == pytest.approx(1 / 60, abs=1e-9) and conn.last_arrival == arrivals[-1]
+    if arrival == "client":
+        assert arrivals == pytest.approx([5.0, 5.0 + 1 / 60, 5.0 + 2 / 60], abs=1e-9)
+        assert conn.interval == pytest.approx(1 / 60, abs=1e-9) and conn.last_arrival == arrivals[-1]
+    else:
+        assert arrivals == reads
+
+
+def test_an_unknown_arrival_is_refused():
+    from jlm_env.live import server as live
+    from jlm_env.trackers import make_tracker
+
+    with pytest.raises(ValueError, match="--arrival"):
+        live.LiveServer(make_tracker("tpose"), live.ServerConfig(arrival="kernel"))

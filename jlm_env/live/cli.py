@@ -78,6 +78,7 @@ def _cmd_serve(args: argparse.Namespace) -> int:
         batch_wait=args.batch_wait_ms / 1e3,
         max_pending=args.max_pending,
         busy_poll=args.busy_poll,
+        arrival=args.arrival,
     )
     server = LiveServer(tracker, config)
     freeze_startup_heap()
@@ -174,6 +175,14 @@ def register(subparsers: Any) -> None:
         action="store_true",
         help="poll sockets without sleeping: lower latency on a core of its own, at 100%% of it "
         "(needs --workers 0)",
+    )
+    p.add_argument(
+        "--arrival",
+        choices=("read", "client"),  # jlm_env.live.server.ARRIVALS (not imported: websockets loads late)
+        default="read",
+        help="a frame's arrival time, by which clients in step are batched: when it is read (default), or "
+        "from the client's own frame time (client: a batch on the event loop cannot delay it, so rounds "
+        "of clients in step hold together with --busy-poll; staggered clients then wait more; docs/live.md)",
     )
     p.add_argument(
         "--compile",

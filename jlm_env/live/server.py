@@ -70,6 +70,9 @@ VIEWER = Path(__file__).resolve().parent / "viewer"
 STATIC = {"/": ("index.html", "text/html; charset=utf-8"), "/viewer.js": ("viewer.js", "text/javascript")}
 #: Frames whose work times ``/stats`` summarises (the newest ones).
 TIMED_FRAMES = 10_000
+#: How a frame's arrival time is taken (docs/live.md, "Arrival times"): when the server reads it, or from
+#: its client's own clock mapped to the server's (jlm_env.live.arrival).
+ARRIVALS = ("read", "client")
 
 
 @dataclass(frozen=True)
@@ -92,6 +95,7 @@ class ServerConfig:
     close_timeout: float = 2.0  # how long a closing connection waits for the client's goodbye
     watch_queue: int = 4  # bodies buffered per live-view connection (older ones are dropped)
     busy_poll: bool = False  # the event loop polls its sockets without sleeping (needs workers=0)
+    arrival: str = "read"  # a frame's arrival time: when it is read, or by its client's clock ("client")
 
 
 @dataclass(eq=False)
@@ -99,8 +103,9 @@ class _Connection:
     """A tracking connection, on the event loop: its session; the messages read and waiting (text, arrival
     time) and the replies waiting to be sent (text, whether a body); whether one of its messages is being
     worked on; and its rhythm (the last arrival, the smoothed interval between messages, s), by which
-    the scheduler knows whom to wait for. Arrival times come from the client's frame times mapped to the
-    server's clock (``clock``), so a batch that delays the reading of a frame does not delay them."""
+    the scheduler knows whom to wait for. With ``arrival="client"`` arrival times come from the client's
+    frame times mapped to the server's clock (``clock``), so a batch that delays the reading of a frame
+    does not delay them."""
 
     sid: int
     ws: ServerConnection
@@ -150,6 +155,10 @@ class LiveServer:
 
     def __init__(self, tracker: Tracker, config: ServerConfig = ServerConfig()) -> None:
         get_convention(config.convention)  # fail early on a bad default
+        if config.arrival not in ARRIVALS:
+            raise ValueError(
+                f"arrival (--arrival) must be one of {', '.join(ARRIVALS)}, got {config.arrival!r}"
+            )
         if config.busy_poll and config.workers != 0:
             raise ValueError(
                 "busy_poll (--busy-poll) needs workers=0 (--workers 0): "
@@ -295,9 +304,12 @@ class LiveServer:
         """Keep reading a connection while its frames are worked on (so its keepalive is answered): at most
         ``max_pending`` messages wait; beyond that the oldest frame is dropped, with a reply saying so (the
         session bridges the gap like a lost packet)."""
+        by_client = self.config.arrival == "client"
         try:
             async for text in conn.ws:
-                now = conn.clock.arrival(time.perf_counter(), client_time(text))
+                now = time.perf_counter()
+                if by_client:
+                    now = conn.clock.arrival(now, client_time(text))
                 if conn.last_arrival is not None:  # the stream's rhythm, for the scheduler's batching
                     dt = now - conn.last_arrival
                     conn.interval = (
@@ -364,7 +376,9 @@ class LiveServer:
                 await self._work.wait()
                 continue
             if self._max_batch > 1 and self.config.batch_wait > 0:
-                deadline = max(ready[0].pending[0][1], self._freed) + self.config.batch_wait
+                deadline = ready[0].pending[0][1] + self.config.batch_wait
+                if self.config.arrival == "client":  # a frame that came during a batch gets its wait after it
+                    deadline = max(deadline, self._freed + self.config.batch_wait)
                 while (now := time.perf_counter()) < deadline and self._expected(ready, deadline, now):
                     self._work.clear()
                     with contextlib.suppress(TimeoutError):
