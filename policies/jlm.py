@@ -654,7 +654,7 @@ class JLMTracker(ModelTracker):
         banded model also ``act_batch`` (its own step) of every number of streams from 2 to ``max_batch``
         (a server's largest batch; below 2, none), then resets. The graph takes any number of streams, but
         its first call at each new number costs about 15 ms more than the second (docs/live.md,
-        "Arrival times"), a stall a live batch should not take. ``jlm-env serve --compile`` calls it
+        "Sessions and load"), a stall a live batch should not take. ``jlm-env serve --compile`` calls it
         before it listens."""
         if not self.compile:
             return

@@ -5,7 +5,8 @@ runs on the event loop is read only when the batch ends, so its read time lags i
 batch. Each frame also carries its client's timestamp. The offset (read time - timestamp) is the link's
 delay plus however long the frame waited to be read. Its smallest value over the last second is the
 link's own, so the timestamp plus that offset is an arrival time the loop's delays cannot move, and it
-is never later than the read time.
+is never later than the read time. The server uses it with ``jlm-env serve --arrival client``; by default
+it takes read times (docs/live.md says why).
 """
 
 from __future__ import annotations
