@@ -119,6 +119,53 @@ def test_the_server_keeps_a_late_read_frames_arrival_time_by_the_clients_clock(m
         assert arrivals == reads
 
 
+@pytest.mark.parametrize("arrival", ["client", "read"])
+def test_a_hello_is_no_beat_of_the_sessions_rhythm(monkeypatch, arrival):
+    """A hello comes just before frame 0: counted as a beat, it made the interval 2 ms, and the EWMA took
+    some ten frames to reach 1/60 s, so clients starting together were not waited for and their first
+    rounds split. Only stamped messages (frames) set the rhythm."""
+    from types import SimpleNamespace
+
+    from jlm_env.live import server as live
+    from jlm_env.trackers import make_tracker
+
+    reads = iter([5.0, 5.002, 5.002 + 1 / 60, 5.002 + 2 / 60])
+    monkeypatch.setattr(live, "time", SimpleNamespace(perf_counter=lambda: next(reads)))
+
+    class Socket:  # a hello, three frames, then the end of the connection
+        async def __aiter__(self):
+            yield '{"type": "hello", "convention": "openxr"}'
+            for k in range(3):
+                yield frame_message(100.0 + k / 60, {"head": POSE, "left": POSE, "right": POSE}, seq=k)
+
+    server = live.LiveServer(make_tracker("tpose"), live.ServerConfig(max_pending=8, arrival=arrival))
+    conn = live._Connection(1, Socket(), session=None)
+    asyncio.run(server._read(conn))
+    assert len(conn.pending) == 4
+    assert conn.interval == pytest.approx(1 / 60, abs=1e-9)
+    assert conn.last_arrival == pytest.approx(5.002 + 2 / 60, abs=1e-9)
+
+
+def test_a_session_with_one_frame_is_expected_at_the_trackers_rate():
+    """Before its second frame a session has no interval; the scheduler takes it to send at the stream
+    rate (60 Hz), so a batch waits for it then, and not once it is overdue by half a period."""
+    from jlm_env.live import server as live
+    from jlm_env.trackers import make_tracker
+
+    server = live.LiveServer(make_tracker("jlm"), live.ServerConfig())
+    ready = live._Connection(1, None, session=None)
+    ready.pending.append(("frame", 10.0 + 1 / 60))
+    one_frame = live._Connection(2, None, session=None, last_arrival=10.0)
+    server._conns = {1: ready, 2: one_frame}
+    now = 10.0 + 1 / 60
+    assert server._expected([ready], now + 0.002, now)  # due at 10 + 1/60: wait for it
+    assert not server._expected([ready], now - 0.002, now - 0.004)  # not due by the deadline
+    late = now + 0.6 / 60
+    assert not server._expected([ready], late + 0.002, late)  # overdue by more than half a period
+    one_frame.last_arrival = None  # connected, no frame yet: nothing to go by
+    assert not server._expected([ready], now + 0.002, now)
+
+
 def test_an_unknown_arrival_is_refused():
     from jlm_env.live import server as live
     from jlm_env.trackers import make_tracker

@@ -307,15 +307,16 @@ class LiveServer:
         by_client = self.config.arrival == "client"
         try:
             async for text in conn.ws:
-                now = time.perf_counter()
+                now, sent = time.perf_counter(), client_time(text)
                 if by_client:
-                    now = conn.clock.arrival(now, client_time(text))
-                if conn.last_arrival is not None:  # the stream's rhythm, for the scheduler's batching
-                    dt = now - conn.last_arrival
-                    conn.interval = (
-                        dt if conn.interval is None else conn.interval + 0.25 * (dt - conn.interval)
-                    )
-                conn.last_arrival = now
+                    now = conn.clock.arrival(now, sent)
+                if sent is not None:  # a frame: the stream's rhythm, for the scheduler's batching
+                    if conn.last_arrival is not None:  # (a hello is no beat: it came just before frame 0)
+                        dt = now - conn.last_arrival
+                        conn.interval = (
+                            dt if conn.interval is None else conn.interval + 0.25 * (dt - conn.interval)
+                        )
+                    conn.last_arrival = now
                 conn.pending.append((text, now))
                 if len(conn.pending) > self.config.max_pending:
                     dropped = next((m for m in conn.pending if is_frame(m[0])), None)
@@ -349,14 +350,17 @@ class LiveServer:
     def _expected(self, ready: list[_Connection], deadline: float, now: float) -> bool:
         """Whether a streaming session not in ``ready`` is due to send its next frame by ``deadline``: its
         last arrival plus its usual interval, not already overdue by more than half an interval (a client
-        that stopped is not waited for)."""
+        that stopped is not waited for). A session that has sent one frame has no interval yet and is
+        taken to send at the tracker's rate, so clients that start together share their second round."""
         if len(ready) >= self._max_batch:
             return False
+        first = 1.0 / self.config.stream.rate
         for c in self._conns.values():
-            if c.pending or c.busy or c.interval is None or c.last_arrival is None:
+            if c.pending or c.busy or c.last_arrival is None:
                 continue
-            due = c.last_arrival + c.interval
-            if now - 0.5 * c.interval < due <= deadline:
+            interval = first if c.interval is None else c.interval
+            due = c.last_arrival + interval
+            if now - 0.5 * interval < due <= deadline:
                 return True
         return False
 
