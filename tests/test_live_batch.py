@@ -203,6 +203,22 @@ def test_a_measuring_stream_can_keep_no_bodies():
     assert s["bodies"] == s["sent"] == clip.num_frames and s["missed"]["lost"] == 0
 
 
+def test_summary_counts_and_lists_the_missed_frames():
+    """Late (over one period), dropped (the server's ``dropped`` reply) and lost (never answered) frames
+    are counted apart, and the late and dropped ones listed by ``seq``, so a report shows whether misses
+    came at the start, in a burst or spread out."""
+    from jlm_env.live.client import StreamResult
+
+    result = StreamResult(welcome={}, sent=11)
+    for k in range(10):
+        result.replies[k] = {"seq": k, "frame": k, "event": "dropped: behind" if k == 5 else None}
+        result.latency[k] = 0.030 if k in (3, 7) else 0.005
+    s = summary(result, 1 / 60)
+    assert s["missed"] == {"total": 4, "late": 2, "dropped": 1, "lost": 1}
+    assert s["missed_seqs"] == [3, 5, 7] and s["bodies"] == 9
+    assert s["latency_ms"]["max"] == 30.0
+
+
 def test_batched_equals_one_by_one_with_gaps_and_other_rates(tracker):
     """Streams whose frames bridge gaps (dropped frames; a 30 Hz client: two tracker frames per frame) or
     fall between tracker frames (90 Hz), in step: the batched server's bodies are the one-by-one server's

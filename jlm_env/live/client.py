@@ -222,13 +222,19 @@ def compare(result: StreamResult, quats: np.ndarray, positions: np.ndarray) -> d
     }
 
 
+#: Missed frames whose ``seq`` :func:`summary` lists (the first ones): enough to tell a burst (a stall)
+#: from a startup or frames spread over the stream.
+LISTED_MISSES = 50
+
+
 def summary(result: StreamResult, period: float) -> dict[str, Any]:
     """Frames sent and answered, latency percentiles (ms) and missed frames: those never answered
     (``lost``), dropped by a server that was behind (``dropped``), or answered later than one frame period
-    (``late``)."""
+    (``late``); ``missed_seqs``, the first :data:`LISTED_MISSES` of the late and dropped ones."""
     dropped = {s for s, r in result.replies.items() if (r.get("event") or "").startswith("dropped")}
     lat = np.array(sorted(v for s, v in result.latency.items() if s not in dropped)) * 1e3
-    late, lost = int((lat > period * 1e3).sum()), result.sent - len(result.replies)
+    late_seqs = {s for s, v in result.latency.items() if s not in dropped and v > period}
+    late, lost = len(late_seqs), result.sent - len(result.replies)
     pct = {f"p{q}": round(float(np.percentile(lat, q)), 3) for q in (50, 90, 99)} if len(lat) else {}
     return {
         "sent": result.sent,
@@ -236,6 +242,7 @@ def summary(result: StreamResult, period: float) -> dict[str, Any]:
         "errors": len(result.errors),
         "latency_ms": dict(pct, max=round(float(lat.max()), 3) if len(lat) else None),
         "missed": {"total": late + lost + len(dropped), "late": late, "dropped": len(dropped), "lost": lost},
+        "missed_seqs": sorted(late_seqs | dropped)[:LISTED_MISSES],
     }
 
 

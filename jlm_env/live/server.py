@@ -102,7 +102,7 @@ class ServerConfig:
 class _Connection:
     """A tracking connection, on the event loop: its session; the messages read and waiting (text, arrival
     time) and the replies waiting to be sent (text, whether a body); whether one of its messages is being
-    worked on; and its rhythm (the last arrival, the smoothed interval between messages, s), by which
+    worked on; and its rhythm (the last arrival, the smoothed interval between frames, s), by which
     the scheduler knows whom to wait for. With ``arrival="client"`` arrival times come from the client's
     frame times mapped to the server's clock (``clock``), so a batch that delays the reading of a frame
     does not delay them."""
