@@ -420,7 +420,10 @@ class AvatarJLM(nn.Module):
         return x
 
     def encode_banded(
-        self, tokens: torch.Tensor, past: Sequence[torch.Tensor] | None = None
+        self,
+        tokens: torch.Tensor,
+        past: Sequence[torch.Tensor] | None = None,
+        filled: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, list[torch.Tensor]]:
         """``temporal_band`` configurations: (B, n, 45, D) tokens of n consecutive frames -> their features
         (B, n, 45, D), and each temporal layer's keys and values (``num_blocks`` x (m + n, 2, B * 44, D),
@@ -428,16 +431,24 @@ class AvatarJLM(nn.Module):
         frames before them, as that output of an earlier call (any number of frames; the last k - 1 are
         used), or None at a sequence's start. Training (the whole window, no past), streaming (one frame and
         its past: nothing of the past is computed again) and ``predict`` (chunks of a clip) are this one
-        computation."""
+        computation. ``filled`` (B,) int64: how many of the last k - 1 frames of ``past`` are each stream's
+        own; the frames before them are padding, hidden from the attention, so that streams whose pasts
+        differ in length run as one batch of one shape (a live server's sessions: ``JLMTracker``)."""
         c, enc = self.config, self.motion_net.transformer
         n, k = tokens.shape[1], c.temporal_band
-        x, cache = tokens, []
+        x, cache, padding = tokens, [], None
         for i in range(c.num_blocks):
             if i > 0 or not c.temporal_after_first_spatial:
                 x = enc.spatial(i, x, x[:, :, -1])
             before = past[i][-(k - 1) :] if past is not None and k > 1 else None
-            keys = n + (0 if before is None else before.shape[0])
-            x, kv = enc.temporal_cached(i, x, before, band_bias(self.motion_net.temporal_bias[i], n, keys))
+            m = 0 if before is None else before.shape[0]
+            bias = band_bias(self.motion_net.temporal_bias[i], n, m + n)
+            if filled is not None and m:
+                if padding is None:  # (B * 44, 1, 1, m + n): a stream's key is its own, or padding
+                    own = torch.arange(m + n, device=x.device) >= m - filled.to(x.device)[:, None]
+                    padding = own.repeat_interleave(NUM_TOKENS - 1, 0)[:, None, None]
+                bias = torch.where(padding, bias, OUTSIDE_BAND)
+            x, kv = enc.temporal_cached(i, x, before, bias)
             cache.append(kv)
         return x, cache
 
@@ -524,10 +535,11 @@ def _frozen_compile(
     return call
 
 
-def _batch_dims(obs: torch.Tensor, past: list[torch.Tensor]) -> None:
-    """The batched banded step's dynamic sizes: the streams (observations' first dimension, the pasts' third:
-    44 tokens per stream)."""
+def _batch_dims(obs: torch.Tensor, past: list[torch.Tensor], filled: torch.Tensor) -> None:
+    """The batched banded step's dynamic sizes: the streams (observations' and ``filled``'s first dimension,
+    the pasts' third: 44 tokens per stream)."""
     torch._dynamo.mark_dynamic(obs, 0)
+    torch._dynamo.mark_dynamic(filled, 0)
     for kv in past:
         torch._dynamo.mark_dynamic(kv, 2)
 
@@ -537,13 +549,14 @@ class JLMTracker(ModelTracker):
     41 for ``paper``, 21 for ``small``; growing windows at the start as the released evaluation does; a
     banded model's is its receptive field, ``AvatarJLM.context_frames``, and its cache each temporal
     layer's keys and values). Keyword arguments as :class:`~policies.base.ModelTracker` (``bf16=True``: the
-    encoder under bf16 autocast). ``compile=True``: the steady streaming step (a full window or a full
-    past) runs through ``torch.compile`` (inductor, the weights frozen as constants): a banded model's whole
-    step (tokens, encoder, pose), for one stream (``act``) and for several (``act_batch``, one graph for any
-    number of streams), a windowed model's encoder for one stream. Each is compiled on its first such frame
-    (10 to 50 s; :meth:`warm_up` does them ahead), and copies of the tracker share them. The growing start
-    and ``predict`` stay eager. It needs a C++ compiler; docs/speed.md and docs/live.md have what it
-    gains."""
+    encoder under bf16 autocast). ``compile=True``: the streaming step runs through ``torch.compile``
+    (inductor, the weights frozen as constants). For a banded model that is its whole step (tokens,
+    encoder, pose) at every frame, the growing start's pasts padded to the steady length
+    (:meth:`_padded_pasts`), for one stream (``act``) and for several (``act_batch``, one graph for any
+    number of streams); for a windowed model, the encoder of one stream's full window, its growing start
+    eager. Each is compiled on its first call (10 to 50 s; :meth:`warm_up` does them ahead), and copies of
+    the tracker share them. ``predict`` stays eager. It needs a C++ compiler; docs/speed.md and
+    docs/live.md have what it gains."""
 
     def __init__(
         self,
@@ -621,26 +634,55 @@ class JLMTracker(ModelTracker):
             features = encode(windows, last_only=True)
         return self.model.regress(features.float())[:, -1].float().cpu()
 
-    def _steady_past(self) -> bool:
-        """Whether the banded cache holds a full past (k - 1 frames): the steady step's fixed shapes."""
-        keep = self.model.config.temporal_band - 1
-        return self._past is not None and self._past[0].shape[0] == keep
+    def _padded_pasts(self, streams: Sequence[JLMTracker]) -> tuple[list[torch.Tensor], torch.Tensor]:
+        """Banded streams' pasts side by side at the steady step's shapes: each temporal layer's (k - 1, 2,
+        B * 44, D), contiguous, a stream with fewer than k - 1 frames (its growing start) padded with zeros
+        before them; and (B,) int64, how many frames of each are its own (``AvatarJLM.encode_banded``'s
+        ``filled``). One shape for every stream at every frame: one compiled graph, one batch."""
+        c = self.model.config
+        keep = c.temporal_band - 1
+        filled = [0 if s._past is None else s._past[0].shape[0] for s in streams]
+        dtype = torch.bfloat16 if self.bf16 else torch.float32  # the keys' and values' under autocast
+        levels = []
+        for i in range(c.num_blocks):  # zeros of each layer's own: graphs guard on which inputs alias
+            zeros = torch.zeros(keep, 2, NUM_TOKENS - 1, c.token_dim, dtype=dtype, device=self.device)
+            parts = [
+                zeros if f == 0 else s._past[i] if f == keep else torch.cat([zeros[: keep - f], s._past[i]])
+                for s, f in zip(streams, filled, strict=True)
+            ]
+            levels.append(torch.cat(parts, 2) if len(parts) > 1 else parts[0].contiguous())
+        return levels, torch.tensor(filled, dtype=torch.int64)
 
     def _banded_step(
-        self, obs: torch.Tensor, past: list[torch.Tensor]
+        self, obs: torch.Tensor, past: list[torch.Tensor], filled: torch.Tensor
     ) -> tuple[torch.Tensor, list[torch.Tensor]]:
         """A banded model's streaming step as one function, for ``torch.compile``: observations (B, 54) of B
-        streams and their full pasts side by side -> the poses (B, 132) float32 and the new pasts; ``act``'s
-        (and ``act_batch``'s) eager path, written as one call."""
-        pose, new_past = self._banded_poses(self.model.frame_tokens(obs[:, None])[0], past)
+        streams and their pasts as :meth:`_padded_pasts` gives them -> the poses (B, 132) float32 and the
+        new pasts (the same shapes)."""
+        tokens = self.model.frame_tokens(obs[:, None])[0]
+        pose, new_past = self._banded_poses(tokens, past, filled)
         return pose[:, -1], new_past
+
+    def _padded_step(self, streams: Sequence[JLMTracker], obs: torch.Tensor) -> np.ndarray:
+        """One step of banded streams, whatever their pasts' lengths, as one batch: (B, 54) -> (B, 132)
+        poses; each stream keeps the frames of its new past that are its own (at most k - 1). With
+        ``compile``, the compiled step (batched for two streams or more): the growing start too."""
+        step = self._compiled_step(batched=len(streams) > 1) if self.compile else self._banded_step
+        with torch.inference_mode():  # obs is made outside it, the rest inside: as the graphs' guards saw
+            past, filled = self._padded_pasts(streams)
+            pose, new_past = step(obs.to(self.device), past, filled)
+        keep, n = self.model.config.temporal_band - 1, NUM_TOKENS - 1
+        for b, (s, f) in enumerate(zip(streams, filled.tolist(), strict=True)):
+            s._past = [kv[max(0, keep - f - 1) :, :, b * n : (b + 1) * n] for kv in new_past]
+        return pose.cpu().numpy()
 
     def _compiled_step(self, batched: bool = False) -> Callable:
         """:meth:`_banded_step` compiled for this thread count (:meth:`_encoder_call` says why) and this
         model (copies that share it share the step; a copy with a model of its own compiles its own, since
         the weights are frozen into the step), its graph called from C++: for one stream (``act``, every
         size static), or ``batched``, for any number of streams from two (``act_batch``; dynamo
-        specialises a size of 1, so one stream keeps its own graph)."""
+        specialises a size of 1, so one stream keeps its own graph). Every frame of a stream, its first
+        included, has the same shapes (:meth:`_padded_pasts`), so these two graphs are all it runs."""
         key = ("banded_step", torch.get_num_threads(), id(self.model)) + (("batch",) if batched else ())
         if key not in self._compiled:
             self._compiled[key] = _frozen_compile(
@@ -649,7 +691,7 @@ class JLMTracker(ModelTracker):
         return self._compiled[key]
 
     def warm_up(self, observation: np.ndarray | None = None, max_batch: int = 2) -> None:
-        """Compile the steady steps now rather than on a stream's first full frame (``compile=True``; else
+        """Compile the streaming steps now rather than on a stream's first frame (``compile=True``; else
         nothing): streams ``window + 1`` copies of ``observation`` (default: a T-pose's signal), and for a
         banded model also ``act_batch`` (its own step) of every number of streams from 2 to ``max_batch``
         (a server's largest batch; below 2, none), then resets. The graph takes any number of streams, but
@@ -673,14 +715,14 @@ class JLMTracker(ModelTracker):
         self.reset()
 
     def _banded_poses(
-        self, tokens: torch.Tensor, past: list[torch.Tensor] | None
+        self, tokens: torch.Tensor, past: list[torch.Tensor] | None, filled: torch.Tensor | None = None
     ) -> tuple[torch.Tensor, list[torch.Tensor]]:
-        """Banded models: (B, n, 45, D) tokens of the next n frames of B streams and their past -> (B, n,
-        132) float32 poses and the new past (the last k - 1 frames' keys and values of each temporal layer,
-        (m, 2, B * 44, D); see ``AvatarJLM.encode_banded``)."""
+        """Banded models: (B, n, 45, D) tokens of the next n frames of B streams and their past (padded, with
+        ``filled``: :meth:`_padded_pasts`) -> (B, n, 132) float32 poses and the new past (the last k - 1
+        frames' keys and values of each temporal layer, (m, 2, B * 44, D); ``AvatarJLM.encode_banded``)."""
         keep = self.model.config.temporal_band - 1
         with autocast(self.device, self.bf16):
-            features, cache = self._encoder.encode_banded(tokens, past)  # past's tail, these
+            features, cache = self._encoder.encode_banded(tokens, past, filled)  # past's tail, these
         new_past = [kv[max(0, kv.shape[0] - keep) :] for kv in cache]
         return self.model.regress(features.float()).float().cpu(), new_past
 
@@ -695,13 +737,9 @@ class JLMTracker(ModelTracker):
 
     def act(self, observation: np.ndarray) -> np.ndarray:
         obs = torch.from_numpy(check_observation(observation))
+        if self.banded and self.compile:  # made outside inference mode: the compiled graph's guards say so
+            return self._padded_step([self], obs[None])[0]
         with torch.inference_mode():
-            if self.banded and self.compile and self._steady_past():
-                # contiguous: a past left by act_batch is a view into the batch's cache, whose strides
-                # would not match the compiled step's guards (a recompile, seconds, mid-stream)
-                past = [kv.contiguous() for kv in self._past]
-                pose, self._past = self._compiled_step()(obs[None].to(self.device), past)
-                return pose[0].cpu().numpy()
             tokens = self._frame_tokens(obs[None])
             if self.banded:
                 pose, self._past = self._banded_poses(tokens[None], self._past)
@@ -753,37 +791,12 @@ class JLMTracker(ModelTracker):
         histories: list[np.ndarray | None],
         out: np.ndarray,
     ) -> np.ndarray:
-        """``act_batch`` of banded models: histories primed stream by stream, then one step for each group
-        of streams whose past holds the same number of frames (all of them, once past k - 1 frames). With
-        ``compile``, a group with full pasts takes the compiled step (batched for two streams or more)."""
+        """``act_batch`` of banded models: histories primed stream by stream, then one step of all the streams
+        at once, whatever their pasts' lengths (:meth:`_padded_step`)."""
         for s, h in zip(streams, histories, strict=True):
             if h is not None:
                 s.prime(h)
-        by_length: dict[int, list[int]] = {}
-        for i, s in enumerate(streams):
-            by_length.setdefault(0 if s._past is None else s._past[0].shape[0], []).append(i)
-        steady = self.model.config.temporal_band - 1
-        # made outside inference mode, as act makes its observation: a compiled graph's guards check that
-        xs = {
-            length: torch.from_numpy(np.concatenate([obs[i] for i in rows]))
-            for length, rows in by_length.items()
-        }
-        with torch.inference_mode():
-            for length, rows in by_length.items():
-                x = xs[length].to(self.device)
-                past = None
-                if length:  # the streams' caches side by side: (m, 2, len(rows) * 44, D), contiguous
-                    past = [
-                        torch.cat(level, 2) for level in zip(*(streams[i]._past for i in rows), strict=True)
-                    ]
-                if self.compile and length == steady:
-                    pose, new_past = self._compiled_step(batched=len(rows) > 1)(x, past)
-                else:
-                    pose, new_past = self._banded_step(x, past)
-                out[rows] = pose.cpu().numpy()
-                n = NUM_TOKENS - 1
-                for b, i in enumerate(rows):
-                    streams[i]._past = [kv[:, :, b * n : (b + 1) * n] for kv in new_past]
+        out[:] = self._padded_step(streams, torch.from_numpy(np.concatenate(obs)))
         return out
 
     def predict(self, signals: np.ndarray) -> np.ndarray:

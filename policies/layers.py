@@ -56,11 +56,12 @@ def encoder_layer_cached(
     """The post-norm layer of :func:`encoder_layer_forward` over time-major sequences with their keys and
     values cached: ``x`` (n, N, D) the newest n positions of N sequences, ``past`` (m, 2, N, D) the keys
     (``[:, 0]``) and values (``[:, 1]``) of the m positions before them (None: none) -> the outputs (n, N,
-    D) at the n positions, each attending to all m + n positions under ``key_bias`` (1, H, n, m + n), and
-    the keys and values of all m + n positions (m + n, 2, N, D), the next call's ``past``. The same numbers
-    as ``encoder_layer_forward`` on the m + n inputs with ``queries=n``, without projecting the past
-    again. Time-major, so that a cache is extended and trimmed along its first dimension, and keys apart
-    from values, so that each position's keys (and values) are one contiguous block, which the one-query
+    D) at the n positions, each attending to all m + n positions under ``key_bias`` (1 or N, 1 or H, n,
+    m + n: one bias for all sequences, or one each, as for streams padded each its own way), and the keys
+    and values of all m + n positions (m + n, 2, N, D), the next call's ``past``. The same numbers as
+    ``encoder_layer_forward`` on the m + n inputs with ``queries=n``, without projecting the past again.
+    Time-major, so that a cache is extended and trimmed along its first dimension, and keys apart from
+    values, so that each position's keys (and values) are one contiguous block, which the one-query
     products below read fastest (one layer's attention for four streams: 86 against 142 us)."""
     if layer.norm_first:
         raise ValueError("encoder_layer_cached: only post-norm layers (norm_first=False)")
@@ -78,7 +79,7 @@ def encoder_layer_cached(
         k, v = kv.view(L, 2, N, H, dh).unbind(1)
         logits = (q.view(1, N, H, dh) * k).sum(-1) * dh**-0.5  # (L, N, H)
         if key_bias is not None:
-            logits = logits + key_bias.reshape(-1, L).T[:, None]
+            logits = logits + key_bias[:, :, 0].permute(2, 0, 1)  # (L, 1 or N, 1 or H)
         a = (torch.softmax(logits, dim=0)[..., None] * v).sum(0).reshape(1, N, D)
     else:
         k, v = kv.view(L, 2, N, H, dh).permute(1, 2, 3, 0, 4)  # each (N, H, L, dh)

@@ -364,13 +364,14 @@ def test_banded_streaming_equals_predict_prime_batch_and_forward(first_spatial_c
 
 @pytest.mark.skipif(shutil.which("g++") is None, reason="torch.compile's inductor needs a C++ compiler")
 def test_compiled_streaming_gives_the_eager_poses(monkeypatch) -> None:
-    """``compile=True``: the steady step (a full past) compiled whole, the same poses as eager, for one
-    stream (``act``) and for several at once (``act_batch``: one graph for any number of streams); the
-    growing start stays eager. The weights are frozen: inductor packs the matrix products for oneDNN,
-    which it does only for frozen weights (its own counter says so). ``warm_up`` compiles both ahead and
-    leaves the tracker reset; copies sharing the model (a server's sessions) share the compiled steps, and
-    batches of any size mixed with lone frames compile nothing more (nor fall back to eager: an input that
-    a graph does not fit fails here); a pickled copy shares nothing."""
+    """``compile=True``: the streaming step compiled whole, the same poses as eager, for one stream
+    (``act``) and for several at once (``act_batch``: one graph for any number of streams), from a
+    stream's first frame (its growing past padded to the steady length, the padding hidden) and for
+    streams whose pasts differ in length in one batch. The weights are frozen: inductor packs the matrix
+    products for oneDNN, which it does only for frozen weights (its own counter says so). ``warm_up``
+    compiles both ahead and leaves the tracker reset; copies sharing the model (a server's sessions)
+    share the compiled steps, and batches of any size mixed with lone frames compile nothing more (nor
+    fall back to eager: an input that a graph does not fit fails here); a pickled copy shares nothing."""
     import copy
     import pickle
 
@@ -392,34 +393,41 @@ def test_compiled_streaming_gives_the_eager_poses(monkeypatch) -> None:
     if torch.backends.mkldnn.is_available():
         assert counters["inductor"]["mkldnn_linear_weight_pack_matcher_count"] > 0, dict(counters)
     session = copy.deepcopy(tracker, {id(model): model})
+    single, lone = tracker._compiled[key], []
+    tracker._compiled[key] = lambda *args: lone.append(len(args[0])) or single(*args)
     compiled = np.stack([session.act(f) for f in s])
+    assert lone == [1] * len(s)  # every frame took the graph, the growing start too
     assert np.allclose(compiled, eager, atol=1e-5), np.abs(compiled - eager).max()
     assert session._compiled is tracker._compiled and len(tracker._compiled) == 2
     graphs = counters["stats"]["unique_graphs"]
     batched, calls = tracker._compiled[key + ("batch",)], []
-    tracker._compiled[key + ("batch",)] = lambda obs, past: calls.append(len(obs)) or batched(obs, past)
+    tracker._compiled[key + ("batch",)] = lambda *args: calls.append(len(args[0])) or batched(*args)
     # four streams, each at its own place in the clip: batches of 4, 3 and 2 and lone frames, against
-    # the same streams run eagerly
+    # the same streams run eagerly, frame by frame (no padding)
     same = [copy.deepcopy(tracker, {id(model): model}) for _ in range(4)]
     twins = [JLMTracker(model) for _ in range(4)]
-    for t in range(12):  # the pasts fill in 8 frames; then a full batch, smaller ones, lone frames
+    sizes = []
+    for t in range(12):  # the pasts fill in 4 frames; then a full batch, smaller ones, lone frames
         rows = [0, 1, 2, 3] if t % 4 in (0, 1) else [0, 2, 3] if t % 4 == 2 else [1]
         rows = rows if t < 11 else [2, 3]
         obs = np.stack([s[t + 3 * k] for k in rows])
         if len(rows) > 1:
+            sizes.append(len(rows))
             got = tracker.act_batch([same[k] for k in rows], obs)
-            want = plain.act_batch([twins[k] for k in rows], obs)
+            want = np.stack([twins[k].act(o) for k, o in zip(rows, obs, strict=True)])
         else:
             got, want = same[rows[0]].act(obs[0])[None], twins[rows[0]].act(obs[0])[None]
         assert np.allclose(got, want, atol=1e-5), (t, np.abs(got - want).max())
-    # a stream starting beside one with a full past: a batch of two groups, the steady one a single stream
+    # a stream starting beside one with a full past: one batch, the fresh stream's past padded
     fresh, fresh_twin = copy.deepcopy(tracker, {id(model): model}), JLMTracker(model)
+    assert calls == sizes  # every batch took the batched graph, those at the growing start too
+    calls.clear()
     for t in range(2):
         got = tracker.act_batch([same[0], fresh], s[t : t + 2])
-        want = plain.act_batch([twins[0], fresh_twin], s[t : t + 2])
+        want = np.stack([twins[0].act(s[t]), fresh_twin.act(s[t + 1])])
         assert np.allclose(got, want, atol=1e-5), np.abs(got - want).max()
     assert counters["stats"]["unique_graphs"] == graphs  # nothing was compiled again
-    assert {2, 3, 4} <= set(calls)  # the batches with full pasts took the batched graph
+    assert calls == [2, 2]  # one batch each, of both streams
     assert pickle.loads(pickle.dumps(tracker))._compiled == {}
 
 
