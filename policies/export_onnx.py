@@ -31,7 +31,7 @@ from torch import nn
 from jlm_env.signals import SIGNAL_DIM
 from jlm_env.trackers import Tracker
 from policies.avatarposer import AvatarPoser
-from policies.jlm import NUM_TOKENS, AvatarJLM, band_bias
+from policies.jlm import NUM_TOKENS, AvatarJLM
 from policies.layers import encoder_layer_forward
 
 #: Logit bias of an empty window slot: exp(-1e9) is exactly 0 in float32.
@@ -106,8 +106,9 @@ class BandedJLMStep(nn.Module):
     """AvatarJLM with ``temporal_band`` k: ``state`` (num_blocks, k - 1, 2, 44, D), each temporal layer's keys
     and values of the last k - 1 frames (newest last; ``AlternatingEncoder.temporal_cached``), ``count``
     the filled slots (up to k - 1; the empty ones are hidden). The new frame goes through every layer once,
-    attending to its slots, as ``AvatarJLM.encode_banded`` does with a past. No frame graph: a frame's
-    slots need the frames before it. ``window`` is the receptive field (what ``prime`` needs)."""
+    attending to its filled slots: ``AvatarJLM.encode_banded`` with a padded past, as ``JLMTracker``'s
+    compiled step runs it. No frame graph: a frame's slots need the frames before it. ``window`` is the
+    receptive field (what ``prime`` needs)."""
 
     frame_graph = False
 
@@ -120,17 +121,9 @@ class BandedJLMStep(nn.Module):
     def forward(
         self, observation: torch.Tensor, state: torch.Tensor, count: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        m, c = self.model, self.model.config
-        enc = m.motion_net.transformer
-        x = m.frame_tokens(observation[None])[0]  # (1, 1, 45, D)
-        filled = torch.arange(self.slots + 1, device=state.device) >= self.slots - count  # the frame too
-        levels = []
-        for i in range(c.num_blocks):
-            if i > 0 or not c.temporal_after_first_spatial:
-                x = enc.spatial(i, x, x[:, :, -1])
-            bias = band_bias(m.motion_net.temporal_bias[i], 1, self.slots + 1)
-            x, kv = enc.temporal_cached(i, x, state[i], torch.where(filled, bias, HIDDEN))
-            levels.append(kv[1:])  # the oldest slot leaves, the new frame's keys and values come in
+        m = self.model
+        x, cache = m.encode_banded(m.frame_tokens(observation[None])[0], state.unbind(0), filled=count)
+        levels = [kv[1:] for kv in cache]  # the oldest slot leaves, the new frame's keys and values come in
         return m.regress(x)[:, -1], torch.stack(levels), torch.clamp(count + 1, max=self.slots)
 
     def initial_state(self) -> tuple[torch.Tensor, torch.Tensor]:
