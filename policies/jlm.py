@@ -650,6 +650,8 @@ class JLMTracker(ModelTracker):
                 zeros if f == 0 else s._past[i] if f == keep else torch.cat([zeros[: keep - f], s._past[i]])
                 for s, f in zip(streams, filled, strict=True)
             ]
+            # contiguous: a past a batch left is a view into the batch's cache, whose strides would not
+            # match the lone graph's guards (a recompile, seconds, mid-stream)
             levels.append(torch.cat(parts, 2) if len(parts) > 1 else parts[0].contiguous())
         return levels, torch.tensor(filled, dtype=torch.int64)
 
