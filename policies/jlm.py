@@ -642,10 +642,11 @@ class JLMTracker(ModelTracker):
         c = self.model.config
         keep = c.temporal_band - 1
         filled = [0 if s._past is None else s._past[0].shape[0] for s in streams]
+        most = keep - min(filled)  # the longest padding: none once every stream is steady
         dtype = torch.bfloat16 if self.bf16 else torch.float32  # the keys' and values' under autocast
         levels = []
         for i in range(c.num_blocks):  # zeros of each layer's own: graphs guard on which inputs alias
-            zeros = torch.zeros(keep, 2, NUM_TOKENS - 1, c.token_dim, dtype=dtype, device=self.device)
+            zeros = torch.zeros(most, 2, NUM_TOKENS - 1, c.token_dim, dtype=dtype, device=self.device)
             parts = [
                 zeros if f == 0 else s._past[i] if f == keep else torch.cat([zeros[: keep - f], s._past[i]])
                 for s, f in zip(streams, filled, strict=True)
