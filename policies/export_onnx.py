@@ -31,11 +31,12 @@ from torch import nn
 from jlm_env.signals import SIGNAL_DIM
 from jlm_env.trackers import Tracker
 from policies.avatarposer import AvatarPoser
-from policies.jlm import NUM_TOKENS, AvatarJLM
+from policies.jlm import NUM_TOKENS, OUTSIDE_BAND, AvatarJLM
 from policies.layers import encoder_layer_forward
 
-#: Logit bias of an empty window slot: exp(-1e9) is exactly 0 in float32.
-HIDDEN = -1e9
+#: Logit bias of an empty window slot: the -1e9 that hides a banded model's keys (and its padding), whose
+#: exp is exactly 0 in float32.
+HIDDEN = OUTSIDE_BAND
 INPUTS = ("observation", "state", "count")
 OUTPUTS = ("pose", "next_state", "next_count")
 
