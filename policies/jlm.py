@@ -35,10 +35,11 @@ Output of ``forward`` (the contract of ``policies.registration``): ``pose`` (B, 
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import threading
 from collections import deque
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -500,6 +501,36 @@ class _Compiled(dict):
 STEADY_STANCE = "eager_on_recompile"
 
 
+class _SharedStance:
+    """Dynamo's stance held while any thread runs a compiled step. The stance is one setting for the whole
+    process, and ``torch.compiler.set_stance`` as a context manager restores on exit what it found on
+    entry: two threads whose calls overlap (a server's ``--workers``: the compiled graph releases the GIL)
+    each entering and leaving it would leave the steady stance set for good whenever the first in is the
+    first out. Here the first thread in sets it and the last one out restores what was there before."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._inside = 0
+        self._held = contextlib.ExitStack()
+
+    @contextlib.contextmanager
+    def __call__(self, stance: str) -> Iterator[None]:
+        with self._lock:
+            if self._inside == 0:
+                self._held.enter_context(torch.compiler.set_stance(stance))
+            self._inside += 1
+        try:
+            yield
+        finally:
+            with self._lock:
+                self._inside -= 1
+                if self._inside == 0:
+                    self._held.close()
+
+
+_STANCE = _SharedStance()  # process-wide, as the stance it guards
+
+
 def _frozen_compile(
     fn: Callable, threads: int, cpp_wrapper: bool = False, dynamic: Callable[..., None] | None = None
 ) -> Callable:
@@ -509,7 +540,8 @@ def _frozen_compile(
     only, which then finds none to freeze (the matrix products stay unpacked ``addmm``; jlm:paper bf16 ran
     4-17 % slower so: docs/speed.md). It is set around the first call only, the one that compiles, under
     a lock: a patch of the global setting from several threads at once (a server's workers) could leave
-    it changed for the whole process. Later calls run under :data:`STEADY_STANCE`. ``cpp_wrapper``: the
+    it changed for the whole process. Later calls run under :data:`STEADY_STANCE` (:class:`_SharedStance`,
+    for the same reason). ``cpp_wrapper``: the
     compiled graph is called from C++, not Python (a streamed frame of the small model: 0.74 against 0.88
     ms). Shapes are static, but for what ``dynamic`` marks (``torch._dynamo.mark_dynamic``) on the first
     call's arguments: one graph for any batch size. Steps compiled from one function share dynamo's cache
@@ -523,7 +555,7 @@ def _frozen_compile(
 
     def call(*args: Any, **kwargs: Any) -> Any:
         if done.is_set():
-            with torch.compiler.set_stance(STEADY_STANCE):
+            with _STANCE(STEADY_STANCE):
                 return compiled(*args, **kwargs)
         with lock, config.patch(options):
             if dynamic is not None:

@@ -431,6 +431,48 @@ def test_compiled_streaming_gives_the_eager_poses(monkeypatch) -> None:
     assert pickle.loads(pickle.dumps(tracker))._compiled == {}
 
 
+def test_the_steady_stance_is_held_while_any_thread_is_inside_and_then_given_back() -> None:
+    """Dynamo's stance is one setting for the whole process. Two threads' compiled steps overlap (a
+    server's ``--workers 2``; the graph releases the GIL): the first in sets the steady stance, the last
+    out puts back what was there, whatever the order they leave in (with ``set_stance`` entered and left
+    per call, the first in leaving first had left the steady stance set for good)."""
+    import threading
+
+    from torch._dynamo import eval_frame  # the stance's only reader (private)
+
+    from policies.jlm import _STANCE
+
+    def stance() -> str:
+        return eval_frame._stance.stance
+
+    assert stance() == "default"
+    a_in, b_in, a_out = threading.Event(), threading.Event(), threading.Event()
+    seen: list[str] = []
+
+    def first() -> None:
+        with _STANCE("eager_on_recompile"):
+            a_in.set()
+            b_in.wait(5)
+        a_out.set()
+
+    def second() -> None:
+        a_in.wait(5)
+        with _STANCE("eager_on_recompile"):
+            b_in.set()
+            a_out.wait(5)
+            seen.append(stance())  # the first has left: still held for this one
+
+    threads = [threading.Thread(target=first), threading.Thread(target=second)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(10)
+    assert seen == ["eager_on_recompile"] and stance() == "default"
+    with _STANCE("fail_on_recompile"):  # and a lone caller's is set and given back
+        assert stance() == "fail_on_recompile"
+    assert stance() == "default"
+
+
 def test_banded_frames_never_see_the_future_or_beyond_the_field() -> None:
     model = banded()
     s = signals(30, seed=12)
