@@ -506,26 +506,37 @@ class _SharedStance:
     process, and ``torch.compiler.set_stance`` as a context manager restores on exit what it found on
     entry: two threads whose calls overlap (a server's ``--workers``: the compiled graph releases the GIL)
     each entering and leaving it would leave the steady stance set for good whenever the first in is the
-    first out. Here the first thread in sets it and the last one out restores what was there before."""
+    first out. Here the first thread in sets it and the last one out restores what was there before. A
+    step's first call, the one that compiles, runs :meth:`apart`: under the steady stance it would not
+    compile (another graph of the same function exists, so it counts as a recompile) and would run
+    eagerly, marking the step done uncompiled."""
 
     def __init__(self) -> None:
-        self._lock = threading.Lock()
+        self._cond = threading.Condition()
         self._inside = 0
         self._held = contextlib.ExitStack()
 
     @contextlib.contextmanager
     def __call__(self, stance: str) -> Iterator[None]:
-        with self._lock:
+        with self._cond:
             if self._inside == 0:
                 self._held.enter_context(torch.compiler.set_stance(stance))
             self._inside += 1
         try:
             yield
         finally:
-            with self._lock:
+            with self._cond:
                 self._inside -= 1
                 if self._inside == 0:
                     self._held.close()
+                    self._cond.notify_all()
+
+    @contextlib.contextmanager
+    def apart(self) -> Iterator[None]:
+        """Wait until no thread holds the stance, and keep every thread out until the block ends."""
+        with self._cond:
+            self._cond.wait_for(lambda: self._inside == 0)
+            yield
 
 
 _STANCE = _SharedStance()  # process-wide, as the stance it guards
@@ -557,7 +568,7 @@ def _frozen_compile(
         if done.is_set():
             with _STANCE(STEADY_STANCE):
                 return compiled(*args, **kwargs)
-        with lock, config.patch(options):
+        with lock, _STANCE.apart(), config.patch(options):
             if dynamic is not None:
                 dynamic(*args, **kwargs)
             out = compiled(*args, **kwargs)

@@ -435,7 +435,8 @@ def test_the_steady_stance_is_held_while_any_thread_is_inside_and_then_given_bac
     """Dynamo's stance is one setting for the whole process. Two threads' compiled steps overlap (a
     server's ``--workers 2``; the graph releases the GIL): the first in sets the steady stance, the last
     out puts back what was there, whatever the order they leave in (with ``set_stance`` entered and left
-    per call, the first in leaving first had left the steady stance set for good)."""
+    per call, the first in leaving first had left the steady stance set for good). A step's first call,
+    which compiles, waits until no steady call is running."""
     import threading
 
     from torch._dynamo import eval_frame  # the stance's only reader (private)
@@ -471,6 +472,28 @@ def test_the_steady_stance_is_held_while_any_thread_is_inside_and_then_given_bac
     with _STANCE("fail_on_recompile"):  # and a lone caller's is set and given back
         assert stance() == "fail_on_recompile"
     assert stance() == "default"
+    # a first call, which compiles, waits for the steady callers to leave and runs at the default stance
+    inside, leave, compiling = threading.Event(), threading.Event(), threading.Event()
+
+    def steady() -> None:
+        with _STANCE("eager_on_recompile"):
+            inside.set()
+            leave.wait(5)
+
+    def compile_first() -> None:
+        inside.wait(5)
+        with _STANCE.apart():
+            seen.append(stance())
+            compiling.set()
+
+    threads = [threading.Thread(target=steady), threading.Thread(target=compile_first)]
+    for t in threads:
+        t.start()
+    assert inside.wait(5) and not compiling.wait(0.2)  # kept apart while the steady call runs
+    leave.set()
+    for t in threads:
+        t.join(10)
+    assert compiling.is_set() and seen[-1] == "default"
 
 
 def test_banded_frames_never_see_the_future_or_beyond_the_field() -> None:
