@@ -545,19 +545,19 @@ _STANCE = _SharedStance()  # process-wide, as the stance it guards
 def _frozen_compile(
     fn: Callable, threads: int, cpp_wrapper: bool = False, dynamic: Callable[..., None] | None = None
 ) -> Callable:
-    """``torch.compile(fn)`` with the weights frozen as constants, compiled for ``threads`` intra-op threads.
-    Freezing is set as inductor's global setting, not as a ``torch.compile`` option: dynamo reads that
-    setting while tracing to keep the parameters as constants, and given as an option it reaches inductor
-    only, which then finds none to freeze (the matrix products stay unpacked ``addmm``; jlm:paper bf16 ran
-    4-17 % slower so: docs/speed.md). It is set around the first call only, the one that compiles, under
-    a lock: a patch of the global setting from several threads at once (a server's workers) could leave
-    it changed for the whole process. Later calls run under :data:`STEADY_STANCE` (:class:`_SharedStance`,
-    for the same reason). ``cpp_wrapper``: the
-    compiled graph is called from C++, not Python (a streamed frame of the small model: 0.74 against 0.88
-    ms). Shapes are static, but for what ``dynamic`` marks (``torch._dynamo.mark_dynamic``) on the first
-    call's arguments: one graph for any batch size. Steps compiled from one function share dynamo's cache
-    of its code, each graph told apart by its guards (sizes, and whether a tensor was made in inference
-    mode), so every caller makes its inputs alike."""
+    """``torch.compile(fn)`` with the weights frozen as constants, compiled for ``threads`` intra-op
+    threads. Freezing is set as inductor's global setting, not as a ``torch.compile`` option: dynamo reads
+    that setting while tracing to keep the parameters as constants, and given as an option it reaches
+    inductor only, which then finds none to freeze (the matrix products stay unpacked ``addmm``; jlm:paper
+    bf16 ran 4-17 % slower so: docs/speed.md). It is set around the first call only, the one that
+    compiles, under a lock: a patch of the global setting from several threads at once (a server's
+    workers) could leave it changed for the whole process. Later calls run under :data:`STEADY_STANCE`,
+    held by :class:`_SharedStance` for the same reason. ``cpp_wrapper``: the compiled graph is called from
+    C++, not Python (a streamed frame of the small model: 0.74 against 0.88 ms). Shapes are static, but
+    for what ``dynamic`` marks (``torch._dynamo.mark_dynamic``) on the first call's arguments: one graph
+    for any batch size. Steps compiled from one function share dynamo's cache of its code, each graph told
+    apart by its guards (sizes, and whether a tensor was made in inference mode), so every caller makes
+    its inputs alike."""
     from torch._inductor import config
 
     compiled = torch.compile(fn, dynamic=False if dynamic is None else None)
