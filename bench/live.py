@@ -32,6 +32,8 @@ reply; wall and CPU ms of its thread, a batch's time shared among its frames), t
 tracker's CPU ms: on a machine that others load, CPU time is what the server costs, and the wall-clock
 latency shows the contention on top (``load_average_1min``).
 
+``goals``: each server judged against the three goals (``goals``), also printed as a table at the end.
+
 Everything talks to 127.0.0.1; every stream is a bounded clip with timeouts. ``python -m bench live``;
 ``JLM_BENCH_LIVE_SECONDS`` sets the clip length (default 10 s).
 """
@@ -122,6 +124,58 @@ def per_batch_ms(tracker, signals: np.ndarray, streams: int = 4) -> dict[str, fl
         "wall_p50": round(statistics.median(wall), 3),
         "cpu_p50": round(statistics.median(cpu), 3),
     }
+
+
+LATENCY_GOAL_MS = {"p50": 6.0, "p99": 15.0}
+FOUR_CLIENT_CASES = (("in_step", "four_clients_60hz_"), ("staggered", "four_clients_60hz_staggered_"))
+
+
+def goals(results: dict) -> dict:
+    """The issue's three goals, judged from a run's ``results``: for each server, whether it met the goal.
+
+    ``latency_90hz``: p50 <= 6 ms and p99 <= 15 ms (one client, one core). ``four_clients_60hz``: no frame
+    missed by any client, in step and staggered (``missed`` is the most any one client missed in each).
+    ``onnxruntime_no_slower``: ``act`` per frame (wall p50) of onnxruntime against eager PyTorch.
+    The ``floor_tpose`` servers are a control and are judged too: a miss there is the machine's."""
+    latency = {}
+    for key, r in results.items():
+        if key.startswith("latency_90hz_"):
+            pct = r["latency_ms"]
+            met = all(pct[k] is not None and pct[k] <= v for k, v in LATENCY_GOAL_MS.items())
+            latency[key.removeprefix("latency_90hz_")] = {"p50": pct["p50"], "p99": pct["p99"], "met": met}
+    four: dict[str, dict] = {}
+    for key, r in results.items():
+        for case, prefix in FOUR_CLIENT_CASES:
+            name = key.removeprefix(prefix)
+            if key.startswith(prefix) and not name.startswith("staggered_"):
+                four.setdefault(name, {})[case] = max(c["missed"]["total"] for c in r["clients"])
+    for entry in four.values():
+        entry["met"] = all(v == 0 for v in entry.values())
+    out: dict = {"latency_90hz": latency, "four_clients_60hz": four}
+    ms = results.get("tracker_ms", {})
+    if "onnxruntime" in ms and "pytorch" in ms:
+        onnx, torch_ms = ms["onnxruntime"]["wall_p50"], ms["pytorch"]["wall_p50"]
+        out["onnxruntime_no_slower"] = {"onnxruntime": onnx, "pytorch": torch_ms, "met": onnx <= torch_ms}
+    return out
+
+
+def goals_table(judged: dict) -> str:
+    """``goals`` as lines to read at the end of a run: each server, its figures, met or not."""
+    lines = ["goal: one client at 90 Hz, p50 <= 6 ms and p99 <= 15 ms"]
+    for name, g in judged["latency_90hz"].items():
+        figures = " / ".join("-" if g[k] is None else f"{g[k]:.2f}" for k in LATENCY_GOAL_MS)
+        lines.append(f"  {name:<40} {figures:>15} ms  {'met' if g['met'] else 'NOT met'}")
+    lines.append("goal: four clients at 60 Hz, none missed (the most one client missed: in step, staggered)")
+    for name, g in judged["four_clients_60hz"].items():
+        counts = ", ".join(str(g.get(case, "-")) for case, _ in FOUR_CLIENT_CASES)
+        lines.append(f"  {name:<40} {counts:>14}  {'met' if g['met'] else 'NOT met'}")
+    if "onnxruntime_no_slower" in judged:
+        g = judged["onnxruntime_no_slower"]
+        lines.append(
+            f"goal: onnxruntime per frame no slower than PyTorch: {g['onnxruntime']:.2f} against "
+            f"{g['pytorch']:.2f} ms  {'met' if g['met'] else 'NOT met'}"
+        )
+    return "\n".join(lines)
 
 
 def run_streams(url: str, clip, rate: float, clients: int, stagger: float = 0.0) -> list[dict]:
@@ -215,4 +269,6 @@ def main() -> None:
             run_streams(url, clip[:61], 60.0, 1)
             results[case] = {"clients": run_streams(url, clip, 60.0, 4, stagger), "server": server_stats(url)}
     results["load_average_1min"] = round(os.getloadavg()[0], 2)
+    results["goals"] = goals(results)
     write_result("live", results)
+    print(goals_table(results["goals"]))
