@@ -149,8 +149,8 @@ def goals(results: dict) -> dict:
             name = key.removeprefix(prefix)
             if key.startswith(prefix) and not name.startswith("staggered_"):
                 four.setdefault(name, {})[case] = max(c["missed"]["total"] for c in r["clients"])
-    for entry in four.values():
-        entry["met"] = all(v == 0 for v in entry.values())
+    for entry in four.values():  # a run that lacks one of the two cases has not shown the goal
+        entry["met"] = len(entry) == len(FOUR_CLIENT_CASES) and all(v == 0 for v in entry.values())
     out: dict = {"latency_90hz": latency, "four_clients_60hz": four}
     ms = results.get("tracker_ms", {})
     if "onnxruntime" in ms and "pytorch" in ms:
