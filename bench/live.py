@@ -32,7 +32,7 @@ reply; wall and CPU ms of its thread, a batch's time shared among its frames), t
 tracker's CPU ms: on a machine that others load, CPU time is what the server costs, and the wall-clock
 latency shows the contention on top (``load_average_1min``).
 
-``goals``: each server judged against the three goals (``goals``), also printed as a table at the end.
+``goals``: each server judged against the three goals above, also printed as a table at the end.
 
 Everything talks to 127.0.0.1; every stream is a bounded clip with timeouts. ``python -m bench live``;
 ``JLM_BENCH_LIVE_SECONDS`` sets the clip length (default 10 s).
@@ -131,7 +131,7 @@ FOUR_CLIENT_CASES = (("in_step", "four_clients_60hz_"), ("staggered", "four_clie
 
 
 def goals(results: dict) -> dict:
-    """The issue's three goals, judged from a run's ``results``: for each server, whether it met the goal.
+    """The three live goals (docs/live.md, "Benchmarks") judged from a run's ``results``, server by server.
 
     ``latency_90hz``: p50 <= 6 ms and p99 <= 15 ms (one client, one core). ``four_clients_60hz``: no frame
     missed by any client, in step and staggered (``missed`` is the most any one client missed in each).

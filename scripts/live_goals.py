@@ -19,7 +19,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from bench.live import goals, goals_table  # noqa: E402
+from bench.live import FOUR_CLIENT_CASES, goals, goals_table  # noqa: E402
 
 RESULT = "bench/results/live.json"
 SERVERS = ("onnxruntime", "pytorch_compiled_busy_poll", "pytorch_compiled", "pytorch", "floor_tpose")
@@ -53,7 +53,7 @@ def history_table(runs: list[tuple[str, dict]]) -> str:
             if g is None:
                 cells.append("-")
                 continue
-            text = " / ".join(str(g.get(case, "-")) for case in ("in_step", "staggered"))
+            text = " / ".join(str(g.get(case, "-")) for case, _ in FOUR_CLIENT_CASES)
             cells.append(f"**{text}**" if g["met"] else text)
         cpu = " ".join(machine["cpu"].split()[:2])  # the maker and family: "AMD EPYC", "Intel(R) Xeon(R)"
         lines.append(
