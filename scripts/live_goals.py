@@ -19,14 +19,16 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from bench.common import RESULTS  # noqa: E402
 from bench.live import FOUR_CLIENT_CASES, goals, goals_table  # noqa: E402
 
-RESULT = "bench/results/live.json"
+PATH = RESULTS / "live.json"
+RESULT = PATH.relative_to(ROOT).as_posix()  # as git names it
 SERVERS = ("onnxruntime", "pytorch_compiled_busy_poll", "pytorch_compiled", "pytorch", "floor_tpose")
 
 
-def committed_runs() -> list[tuple[str, dict]]:
-    """(commit, result document) of every commit that changed the result file, newest first."""
+def committed_runs() -> list[dict]:
+    """The result document of every commit that changed the result file, newest first."""
     log = subprocess.run(
         ["git", "log", "--format=%h", "--", RESULT], cwd=ROOT, capture_output=True, text=True, check=True
     )
@@ -35,16 +37,16 @@ def committed_runs() -> list[tuple[str, dict]]:
         text = subprocess.run(
             ["git", "show", f"{commit}:{RESULT}"], cwd=ROOT, capture_output=True, text=True, check=True
         ).stdout
-        runs.append((commit, json.loads(text)))
+        runs.append(json.loads(text))
     return runs
 
 
-def history_table(runs: list[tuple[str, dict]]) -> str:
+def history_table(runs: list[dict]) -> str:
     """One markdown row per run: its machine and date, then each server's most missed by one of four
     clients (in step / staggered; bold where none), '-' where the run had no such server."""
     head = "| run (code) | machine, date | " + " | ".join(f"`{s}`" for s in SERVERS) + " |"
     lines = [head, "|" + "---|" * (2 + len(SERVERS))]
-    for _, doc in runs:
+    for doc in runs:
         machine = doc["machine"]
         four = goals(doc["results"])["four_clients_60hz"]
         cells = []
@@ -71,7 +73,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.history:
         print(history_table(committed_runs()))
     else:
-        doc = json.loads((ROOT / RESULT).read_text())
+        doc = json.loads(PATH.read_text())
         machine = doc["machine"]
         print(f"{RESULT}: {machine['cpu']}, {machine['date']}, code {machine.get('git_commit')}")
         print(goals_table(goals(doc["results"])))

@@ -56,7 +56,7 @@ def test_history_rows_mark_the_runs_that_met_the_four_client_goal() -> None:
         "four_clients_60hz_pytorch": _clients(1, 0, 0, 0),
         "four_clients_60hz_staggered_pytorch": _clients(0, 7, 2, 0),
     }
-    rows = live_goals.history_table([("c0ffee0", {"machine": machine, "results": results})]).splitlines()
+    rows = live_goals.history_table([{"machine": machine, "results": results}]).splitlines()
     assert len(rows) == 3 and rows[0].startswith("| run (code) |")
     cells = [c.strip() for c in rows[2].strip("|").split("|")]
     assert cells[:2] == ["abc1234", "AMD EPYC, 2026-12-24T03:57"]
